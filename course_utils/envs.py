@@ -1,0 +1,254 @@
+"""The running example of the course: CartPole whose observation is a dictionary.
+
+Importing this module registers the Gymnasium id :data:`ENV_ID` (``CartPoleWithDict-v1``),
+so ``gymnasium.make("CartPoleWithDict-v1")`` and RLlib's ``config.environment(ENV_ID)`` work
+in any process that can import ``course_utils``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+
+# Rendering calls pygame.init(), which also opens the sound card and the display; the course
+# never plays sound, and on headless machines (CI, containers) both print screens of errors.
+os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+ENV_ID = "CartPoleWithDict-v1"
+"""Gymnasium id of the dict CartPole, with CartPole-v1's 500-step limit."""
+
+MAX_EPISODE_STEPS = 500
+"""Episode length at which the registered id truncates, as for CartPole-v1."""
+
+ALLOWED_CONFIG_KEYS = ("render_mode", "sutton_barto_reward")
+"""Keys an ``env_config`` may hold; they are CartPole-v1's constructor arguments."""
+
+CART_X_LIMIT = 4.8
+"""Bound of the observed cart position in metres (twice the 2.4 m at which the episode ends)."""
+
+POLE_ANGLE_LIMIT = 2 * 12 * 2 * math.pi / 360
+"""Bound of the observed pole angle in radians, about 0.418 (twice the 12 degrees that end it)."""
+
+
+def dict_observation_space() -> spaces.Dict:
+    """Returns the observation space of :class:`CartPoleWithDict`: two float32 Boxes.
+
+    Example:
+        >>> space = dict_observation_space()
+        >>> list(space.keys()), space["cart"].shape
+        (['cart', 'pole'], (2,))
+    """
+    return spaces.Dict(
+        {
+            "cart": spaces.Box(
+                low=np.array([-CART_X_LIMIT, -np.inf], dtype=np.float32),
+                high=np.array([CART_X_LIMIT, np.inf], dtype=np.float32),
+                dtype=np.float32,
+            ),
+            "pole": spaces.Box(
+                low=np.array([-POLE_ANGLE_LIMIT, -np.inf], dtype=np.float32),
+                high=np.array([POLE_ANGLE_LIMIT, np.inf], dtype=np.float32),
+                dtype=np.float32,
+            ),
+        }
+    )
+
+
+def to_dict_observation(state: np.ndarray) -> dict[str, np.ndarray]:
+    """Splits CartPole's flat ``[x, x_dot, theta, theta_dot]`` into the course's dict.
+
+    Example:
+        >>> to_dict_observation(np.array([1.0, 2.0, 3.0, 4.0]))["pole"]
+        array([3., 4.], dtype=float32)
+    """
+    state = np.asarray(state, dtype=np.float32)
+    return {"cart": state[0:2].copy(), "pole": state[2:4].copy()}
+
+
+class CartPoleWithDict(CartPoleEnv):
+    """CartPole-v1 whose observation is a dictionary with one entry for the cart and one for the pole.
+
+    ## Description
+
+    The classic cart-pole problem of Barto, Sutton and Anderson, exactly as Gymnasium's
+    ``CartPole-v1`` simulates it: a pole is hinged on a cart that moves along a frictionless
+    track, and the agent keeps the pole upright by pushing the cart left or right. The only
+    change is the observation: instead of one array of four numbers, the environment returns a
+    dictionary that keeps the cart's and the pole's signals apart, the way a real system keeps
+    apart the readings of different sensors.
+
+    ## Action Space
+
+    ``Discrete(2)``:
+
+    | Num | Action                 |
+    |-----|------------------------|
+    | 0   | Push cart to the left  |
+    | 1   | Push cart to the right |
+
+    ## Observation Space
+
+    ``Dict({"cart": Box(2,), "pole": Box(2,)})``, float32.
+
+    ``"cart"``:
+
+    | Index | Observation    | Min  | Max |
+    |-------|----------------|------|-----|
+    | 0     | Cart position  | -4.8 | 4.8 |
+    | 1     | Cart velocity  | -Inf | Inf |
+
+    ``"pole"``:
+
+    | Index | Observation          | Min               | Max             |
+    |-------|----------------------|-------------------|-----------------|
+    | 0     | Pole angle (rad)     | ~ -0.418 (-24 deg) | ~ 0.418 (24 deg) |
+    | 1     | Pole angular velocity | -Inf             | Inf             |
+
+    The bounds say what the space may contain, not what an episode visits: the episode ends
+    long before the cart or the pole reaches them.
+
+    ## Rewards
+
+    +1 for every step, including the step that ends the episode, so the return equals the
+    episode's length (at most 500). With ``sutton_barto_reward=True``: 0 per step and -1 on
+    failure, as in CartPole-v1.
+
+    ## Starting State
+
+    All four numbers are drawn uniformly from [-0.05, 0.05] with ``self.np_random``, so the
+    same seed gives the same episode.
+
+    ## Episode End
+
+    1. Termination: the pole angle leaves +-12 degrees (+-0.2095 rad).
+    2. Termination: the cart position leaves +-2.4 (the cart's centre reaches the edge).
+    3. Truncation: the episode reaches 500 steps. The registered id ``CartPoleWithDict-v1``
+       adds this limit (a ``TimeLimit`` wrapper); the bare class, like ``CartPoleEnv``, has none.
+
+    ## Arguments
+
+    The constructor takes RLlib's style, one ``env_config`` dict, as well as Gymnasium's
+    keyword arguments; both may be mixed. Allowed keys: ``render_mode`` (``None``,
+    ``"rgb_array"`` or ``"human"``) and ``sutton_barto_reward`` (bool).
+
+    ```python
+    >>> import gymnasium as gym
+    >>> import course_utils.envs
+    >>> env = gym.make("CartPoleWithDict-v1", render_mode="rgb_array")
+    >>> obs, info = env.reset(seed=0)
+    >>> sorted(obs)
+    ['cart', 'pole']
+    >>> CartPoleWithDict({"render_mode": "rgb_array"}).render_mode  # RLlib's style
+    'rgb_array'
+
+    ```
+    """
+
+    def __init__(self, config: Mapping[str, Any] | None = None, **kwargs: Any) -> None:
+        """Creates the environment.
+
+        Args:
+            config: An RLlib ``env_config`` (any mapping, an ``EnvContext`` included).
+            **kwargs: Gymnasium-style keyword arguments; they override ``config``.
+
+        Raises:
+            TypeError: If ``config`` is not a mapping.
+            ValueError: If a key is not one of :data:`ALLOWED_CONFIG_KEYS` or the render mode
+                is unknown.
+        """
+        if config is not None and not isinstance(config, Mapping):
+            raise TypeError(
+                f"CartPoleWithDict expects its env_config as a dict, got {type(config).__name__} "
+                f"({config!r}). Pass e.g. {{'render_mode': 'rgb_array'}} or nothing."
+            )
+        settings = {**(config or {}), **kwargs}
+        unknown = sorted(set(settings) - set(ALLOWED_CONFIG_KEYS))
+        if unknown:
+            raise ValueError(
+                f"Unknown env_config key(s) {unknown} for CartPoleWithDict. "
+                f"Allowed keys: {list(ALLOWED_CONFIG_KEYS)}."
+            )
+        render_mode = settings.get("render_mode")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"Unknown render_mode {render_mode!r}. "
+                f"Use one of {self.metadata['render_modes']} or None."
+            )
+        super().__init__(
+            sutton_barto_reward=bool(settings.get("sutton_barto_reward", False)),
+            render_mode=render_mode,
+        )
+        self.observation_space = dict_observation_space()
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Starts an episode; see the class docstring for the starting state."""
+        state, info = super().reset(seed=seed, options=options)
+        return to_dict_observation(state), info
+
+    def step(
+        self, action: int | np.integer
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Pushes the cart; returns ``(observation, reward, terminated, truncated, info)``.
+
+        Raises:
+            ValueError: If ``action`` is not 0 or 1.
+            RuntimeError: If called before :meth:`reset`.
+        """
+        if not self.action_space.contains(action):
+            raise ValueError(
+                f"Invalid action {action!r} ({type(action).__name__}). "
+                "CartPoleWithDict's action space is Discrete(2): use 0 (push left) "
+                "or 1 (push right)."
+            )
+        if self.state is None:
+            raise RuntimeError(
+                "CartPoleWithDict.step() was called before reset(). "
+                "Call env.reset(seed=...) first to start an episode."
+            )
+        state, reward, terminated, truncated, info = super().step(action)
+        return to_dict_observation(state), reward, terminated, truncated, info
+
+
+def register_env() -> None:
+    """Registers :data:`ENV_ID` with Gymnasium; calling it again does nothing."""
+    if ENV_ID not in gym.registry:
+        gym.register(
+            id=ENV_ID,
+            entry_point="course_utils.envs:CartPoleWithDict",
+            max_episode_steps=MAX_EPISODE_STEPS,
+            reward_threshold=475.0,
+        )
+
+
+def make_env(config: Mapping[str, Any] | None = None) -> gym.Env:
+    """Creates the registered environment (with its 500-step limit) from an ``env_config``.
+
+    This is the creator RLlib calls on every env runner; see :func:`register_with_rllib`.
+    """
+    return gym.make(ENV_ID, **dict(config or {}))
+
+
+def register_with_rllib() -> None:
+    """Registers :data:`ENV_ID` in RLlib's (Ray Tune's) registry of env creators.
+
+    Gymnasium's registry lives in one process; RLlib's is shared with every process of the
+    Ray cluster, so remote env runners that never imported this module still find the id (they
+    unpickle :func:`make_env`, which imports ``course_utils.envs`` and so registers it there).
+    """
+    from ray.tune.registry import register_env as rllib_register_env
+
+    rllib_register_env(ENV_ID, make_env)
+
+
+register_env()

@@ -1,0 +1,71 @@
+"""A small, quiet Ray for a laptop, started and always stopped by one ``with`` statement."""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import ray
+
+DEFAULT_NUM_CPUS = 2
+"""Cores Ray may schedule on: the course is sized for a two-core laptop."""
+
+DEFAULT_OBJECT_STORE_BYTES = 200 * 1024**2
+"""200 MiB of shared memory: plenty for CartPole batches, small enough for any laptop."""
+
+
+@contextmanager
+def ray_session(
+    num_cpus: int = DEFAULT_NUM_CPUS,
+    object_store_memory: int = DEFAULT_OBJECT_STORE_BYTES,
+    address: str | None = None,
+) -> Iterator[dict]:
+    """Starts (or joins) Ray for the ``with`` block and shuts it down afterwards, even on error.
+
+    Without an address, a local Ray starts with ``num_cpus`` cores, no dashboard, a bounded
+    object store and warnings-only logging. With ``address`` (or the ``RAY_ADDRESS``
+    environment variable) it connects to that cluster instead, and the cluster's own sizes
+    apply.
+
+    Args:
+        num_cpus: Cores for a local Ray; ignored when connecting to a cluster.
+        object_store_memory: Bytes of object store for a local Ray; ignored for a cluster.
+        address: A cluster address such as ``"ray://head:10001"`` or ``"auto"``.
+
+    Yields:
+        ``ray.cluster_resources()`` of the session, e.g. ``{"CPU": 2.0, ...}``.
+
+    Raises:
+        ValueError: If ``num_cpus`` is below 1.
+        RuntimeError: If Ray is already running in this process (shut it down first, or use
+            that session instead of opening a second one).
+
+    Example:
+        >>> with ray_session(num_cpus=1) as resources:  # doctest: +SKIP
+        ...     print(resources["CPU"])
+        1.0
+    """
+    if num_cpus < 1:
+        raise ValueError(f"num_cpus must be at least 1, got {num_cpus}.")
+    if ray.is_initialized():
+        raise RuntimeError(
+            "Ray is already running in this process. Call ray.shutdown() first, or run your "
+            "code inside the session that is already open."
+        )
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    if address:
+        ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
+    else:
+        ray.init(
+            num_cpus=num_cpus,
+            object_store_memory=object_store_memory,
+            include_dashboard=False,
+            logging_level=logging.WARNING,
+            log_to_driver=False,
+        )
+    try:
+        yield ray.cluster_resources()
+    finally:
+        ray.shutdown()
