@@ -75,7 +75,7 @@ def to_dict_observation(state: np.ndarray) -> dict[str, np.ndarray]:
 
 
 class CartPoleWithDict(CartPoleEnv):
-    """CartPole-v1 whose observation is a dictionary with one entry for the cart and one for the pole.
+    """CartPole-v1 whose observation is a dict: one entry for the cart, one for the pole.
 
     ## Description
 
