@@ -1,0 +1,144 @@
+"""The course's command line: ``python -m course_utils train|evaluate|doctor``.
+
+- ``train --out DIR``: trains with the course defaults and writes ``DIR/checkpoint/``,
+  ``DIR/policy.pt``, ``DIR/history.csv``, ``DIR/learning_curve.png`` and ``DIR/agent.gif``.
+- ``evaluate --policy DIR/policy.pt``: plays greedy episodes with the exported policy, on torch
+  alone (Ray is not imported).
+- ``doctor``: checks this machine for the course.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+FINAL_EVAL_SEED = 0
+"""Seed of the first episode of the final evaluation (``evaluate``'s default too)."""
+
+FINAL_EVAL_EPISODES = 20
+"""Episodes of the final evaluation: CartPole-v1's "solved" is a mean over this many."""
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of the three sub-commands."""
+    parser = argparse.ArgumentParser(
+        prog="python -m course_utils", description=__doc__.split("\n")[0]
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    train = commands.add_parser("train", help="train DQN and write the five artifacts")
+    train.add_argument("--out", type=Path, required=True, help="output folder")
+    train.add_argument("--seed", type=non_negative_int, default=0, help="training seed")
+    train.add_argument("--flatten", action="store_true", help="RLlib's flattened baseline")
+    train.add_argument("--fast", action="store_true", help="tiny budgets (as COURSE_FAST=1)")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    evaluate = commands.add_parser("evaluate", help="greedy episodes of an exported policy")
+    evaluate.add_argument("--policy", type=Path, required=True, help="a policy.pt from train")
+    evaluate.add_argument("--episodes", type=positive_int, default=FINAL_EVAL_EPISODES)
+    evaluate.add_argument("--seed", type=non_negative_int, default=FINAL_EVAL_SEED)
+
+    commands.add_parser("doctor", help="check this machine for the course")
+    return parser
+
+
+def command_train(args: argparse.Namespace) -> int:
+    """Trains, exports and evaluates; writes the five artifacts into ``args.out``."""
+    if args.fast:
+        os.environ["COURSE_FAST"] = "1"
+    import gymnasium as gym
+
+    from course_utils.envs import ENV_ID, dict_observation_space
+    from course_utils.evaluation import export_policy, load_policy, run_greedy_episodes
+    from course_utils.plotting import plot_learning_curve
+    from course_utils.ray_session import ray_session
+    from course_utils.rendering import record_episode, save_gif
+    from course_utils.training import default_settings, train
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    settings = default_settings(seed=args.seed, flatten=args.flatten)
+    with ray_session():
+        result = train(settings, out_dir=out, progress=not args.quiet)
+        policy_path = export_policy(
+            result.algo.get_module(),
+            out / "policy.pt",
+            flatten=settings.flatten,
+            observation_space=dict_observation_space(),
+        )
+        result.algo.stop()
+    result.history.to_csv(out / "history.csv", index=False)
+    plot_learning_curve(result.history, target=settings.target_return).savefig(
+        out / "learning_curve.png", dpi=100
+    )
+    policy = load_policy(policy_path)
+    env = gym.make(ENV_ID, render_mode="rgb_array")
+    episode = record_episode(env, policy.act, seed=FINAL_EVAL_SEED)
+    env.close()
+    save_gif(episode.frames, out / "agent.gif")
+    evaluation = run_greedy_episodes(policy, episodes=FINAL_EVAL_EPISODES, seed=FINAL_EVAL_SEED)
+    print(
+        f"{'Interrupted' if result.interrupted else 'Done'} after {result.env_steps} env steps "
+        f"and {result.history['time_s'].iloc[-1]:.0f} s."
+    )
+    print(f"Wrote {out}/: checkpoint/, policy.pt, history.csv, learning_curve.png, agent.gif")
+    print(
+        f"Greedy evaluation over {FINAL_EVAL_EPISODES} episodes: mean return "
+        f"{evaluation.mean_return:.1f} (std {evaluation.std_return:.1f})"
+    )
+    return 0
+
+
+def command_evaluate(args: argparse.Namespace) -> int:
+    """Greedy evaluation of an exported policy file, without Ray."""
+    from course_utils.evaluation import load_policy, run_greedy_episodes
+
+    policy = load_policy(args.policy)
+    evaluation = run_greedy_episodes(policy, episodes=args.episodes, seed=args.seed)
+    print(
+        f"Greedy evaluation over {args.episodes} episodes: mean return "
+        f"{evaluation.mean_return:.1f} (std {evaluation.std_return:.1f})"
+    )
+    return 0
+
+
+def command_doctor(args: argparse.Namespace) -> int:
+    """Prints the doctor's table; non-zero exit if a check failed."""
+    from course_utils.doctor import format_table, run_checks
+
+    results = run_checks()
+    print(format_table(results))
+    return 0 if all(result.passed for result in results) else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs the command line; user errors print one clear line and exit with status 2."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    commands = {"train": command_train, "evaluate": command_evaluate, "doctor": command_doctor}
+    try:
+        return commands[args.command](args)
+    except (FileNotFoundError, ValueError) as error:
+        parser.exit(2, f"error: {error}\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

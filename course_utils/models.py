@@ -1,0 +1,316 @@
+"""A DQN model that reads a dictionary observation without flattening it.
+
+RLlib (2.61, new API stack) builds DQN's network from a *Catalog*: an encoder that turns the
+observation into a latent vector, and Q heads on top. Its default catalog only knows flat
+observations (a 1-D Box gets an MLP, a 3-D Box a CNN) and raises for a ``Dict`` space, so the
+usual advice is to flatten the dict first. This module keeps the dict instead:
+
+    obs["cart"] -> branch MLP --\\
+                                 concat -> trunk MLP -> latent -> DQN's Q heads
+    obs["pole"] -> branch MLP --/
+
+- :func:`branch_config` picks each key's sub-network from that key's space.
+- :class:`DictEncoderConfig` / :class:`DictEncoder`: the branches plus the shared trunk.
+- :class:`DictDQNCatalog`: DQN's catalog with the dict encoder; DQN's own Q heads (dueling,
+  double-Q, n-step, distributional) are untouched.
+- :func:`configure_model`: one switch between this model and RLlib's flattened baseline
+  (the ``FlattenObservations`` connector plus RLlib's default MLP).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
+from ray.rllib.connectors.env_to_module import FlattenObservations
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.models.base import ENCODER_OUT, Encoder, Model
+from ray.rllib.core.models.catalog import Catalog
+from ray.rllib.core.models.configs import CNNEncoderConfig, MLPEncoderConfig, ModelConfig
+from ray.rllib.core.models.torch.base import TorchModel
+from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.utils.annotations import override
+from torch import nn
+
+SUPPORTED_SUBSPACES = (
+    "a 1-D Box (encoded by an MLP) or a 3-D Box of shape (height, width, channels) "
+    "(encoded by a CNN; give its layers as model_config['conv_filters'])"
+)
+"""What :func:`branch_config` can build a sub-network for, quoted in its errors."""
+
+
+def branch_config(key: str, space: gym.Space, model_config: Mapping[str, Any]) -> ModelConfig:
+    """Returns the RLlib encoder config for one observation key, chosen from its space.
+
+    Args:
+        key: The observation key, named in errors.
+        space: That key's sub-space of the ``Dict`` observation space.
+        model_config: The model config; reads ``branch_hiddens``, ``branch_activation`` and,
+            for images, ``conv_filters`` and ``conv_activation``.
+
+    Returns:
+        An ``MLPEncoderConfig`` for a 1-D Box, a ``CNNEncoderConfig`` for a 3-D Box.
+
+    Raises:
+        ValueError: If the space is neither, naming the key, the space and what is supported.
+
+    Example:
+        >>> cfg = branch_config("cart", spaces.Box(-1, 1, (2,)), {"branch_hiddens": [16]})
+        >>> cfg.input_dims, cfg.output_dims
+        ((2,), (16,))
+    """
+    if isinstance(space, spaces.Box) and len(space.shape) == 1:
+        hiddens = list(model_config.get("branch_hiddens") or [32])
+        activation = model_config.get("branch_activation", "relu")
+        return MLPEncoderConfig(
+            input_dims=space.shape,
+            hidden_layer_dims=hiddens[:-1],
+            hidden_layer_activation=activation,
+            output_layer_dim=hiddens[-1],
+            output_layer_activation=activation,
+        )
+    if isinstance(space, spaces.Box) and len(space.shape) == 3:
+        conv_filters = model_config.get("conv_filters")
+        if not conv_filters:
+            raise ValueError(
+                f"Observation key {key!r} is an image {space}, but model_config has no "
+                "'conv_filters'. Give one [out_channels, kernel, stride] triple per layer, "
+                "e.g. [[16, 4, 2], [32, 4, 2]]."
+            )
+        return CNNEncoderConfig(
+            input_dims=space.shape,
+            cnn_filter_specifiers=conv_filters,
+            cnn_activation=model_config.get("conv_activation", "relu"),
+        )
+    raise ValueError(
+        f"Observation key {key!r} has the space {space}, which the dict encoder cannot "
+        f"encode. Supported sub-spaces: {SUPPORTED_SUBSPACES}. Reshape or split that key in "
+        "your environment, or train with the flattened baseline (flatten=True)."
+    )
+
+
+@dataclasses.dataclass
+class DictEncoderConfig(ModelConfig):
+    """Configuration of :class:`DictEncoder`: one branch per key, then a shared trunk.
+
+    Attributes:
+        branch_configs: One RLlib encoder config per observation key, in the space's key order.
+        trunk_hidden_dims: Widths of the trunk's layers after the concatenation; the last one
+            is the latent size the Q heads see. Empty: the concatenation is the latent.
+        trunk_activation: Activation of every trunk layer.
+    """
+
+    branch_configs: dict[str, ModelConfig] = dataclasses.field(default_factory=dict)
+    trunk_hidden_dims: Sequence[int] = (64,)
+    trunk_activation: str = "relu"
+
+    @property
+    def concat_dim(self) -> int:
+        """Size of the concatenated branch outputs, the trunk's input."""
+        return sum(int(np.prod(cfg.output_dims)) for cfg in self.branch_configs.values())
+
+    @property
+    @override(ModelConfig)
+    def output_dims(self) -> tuple[int]:
+        return (self.trunk_hidden_dims[-1] if self.trunk_hidden_dims else self.concat_dim,)
+
+    @override(ModelConfig)
+    def build(self, framework: str = "torch") -> DictEncoder:
+        if framework != "torch":
+            raise ValueError(
+                f"The dict encoder is written in PyTorch; got framework={framework!r}."
+            )
+        return DictEncoder(self)
+
+
+class DictEncoder(TorchModel, Encoder):
+    """Encodes a dict observation key by key, then mixes the features in a shared trunk.
+
+    Its input is RLlib's batch, ``{Columns.OBS: {"cart": Tensor[B, 2], "pole": Tensor[B, 2]}}``;
+    its output ``{ENCODER_OUT: Tensor[B, latent]}`` feeds DQN's Q heads.
+
+    Example:
+        >>> from course_utils.envs import dict_observation_space
+        >>> config = dict_encoder_config(dict_observation_space(), {"branch_hiddens": [8]})
+        >>> encoder = config.build()
+        >>> batch = {Columns.OBS: {"cart": torch.zeros(5, 2), "pole": torch.zeros(5, 2)}}
+        >>> encoder(batch)[ENCODER_OUT].shape
+        torch.Size([5, 64])
+    """
+
+    def __init__(self, config: DictEncoderConfig) -> None:
+        TorchModel.__init__(self, config)
+        Encoder.__init__(self, config)
+        self.branches = nn.ModuleDict(
+            {key: cfg.build(framework="torch") for key, cfg in config.branch_configs.items()}
+        )
+        layers: list[nn.Module] = []
+        width = config.concat_dim
+        for hidden in config.trunk_hidden_dims:
+            layers += [nn.Linear(width, hidden), _activation(config.trunk_activation)]
+            width = hidden
+        self.trunk = nn.Sequential(*layers)
+
+    @override(Model)
+    def _forward(self, inputs: dict, **kwargs) -> dict:
+        observations = inputs[Columns.OBS]
+        if not isinstance(observations, Mapping):
+            raise TypeError(
+                "DictEncoder expects the observation as a dict of tensors keyed "
+                f"{list(self.branches)}, got {type(observations).__name__}. Was the "
+                "FlattenObservations connector added? It is only for the flattened baseline."
+            )
+        missing = [key for key in self.branches if key not in observations]
+        if missing:
+            raise KeyError(
+                f"The observation lacks the key(s) {missing}; the encoder was built for "
+                f"{list(self.branches)} and got {list(observations)}."
+            )
+        features = [
+            branch({Columns.OBS: observations[key]})[ENCODER_OUT]
+            for key, branch in self.branches.items()
+        ]
+        return {ENCODER_OUT: self.trunk(torch.cat(features, dim=-1))}
+
+
+def _activation(name: str) -> nn.Module:
+    """Returns a fresh activation layer for a name RLlib's configs also accept."""
+    layers = {"relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU, "swish": nn.SiLU}
+    if name not in layers:
+        raise ValueError(f"Unknown activation {name!r}; use one of {sorted(layers)}.")
+    return layers[name]()
+
+
+def dict_encoder_config(
+    observation_space: gym.Space, model_config: Mapping[str, Any]
+) -> DictEncoderConfig:
+    """Builds the :class:`DictEncoderConfig` for a ``Dict`` observation space.
+
+    Args:
+        observation_space: A ``spaces.Dict`` whose values :func:`branch_config` supports.
+        model_config: Reads ``branch_hiddens``, ``branch_activation``, ``trunk_hiddens``,
+            ``trunk_activation`` (and ``conv_filters`` for image keys).
+
+    Raises:
+        ValueError: If the space is not a ``Dict``, is empty, or holds an unsupported key.
+    """
+    if not isinstance(observation_space, spaces.Dict):
+        raise ValueError(
+            f"The dict encoder needs a gymnasium.spaces.Dict observation space, got "
+            f"{observation_space}. For a flat Box use RLlib's default model "
+            "(configure_model(..., flatten=True) or no custom catalog)."
+        )
+    if not observation_space.spaces:
+        raise ValueError("The Dict observation space has no keys; there is nothing to encode.")
+    return DictEncoderConfig(
+        branch_configs={
+            key: branch_config(key, space, model_config)
+            for key, space in observation_space.spaces.items()
+        },
+        trunk_hidden_dims=tuple(model_config.get("trunk_hiddens", (64,))),
+        trunk_activation=model_config.get("trunk_activation", "relu"),
+    )
+
+
+class DictDQNCatalog(DQNCatalog):
+    """DQN's catalog, with the :class:`DictEncoder` in place of RLlib's default encoder.
+
+    DQN asks its catalog for an encoder (and a copy of it as the target network) and for the
+    Q heads; only the encoder changes here, so dueling, double-Q, n-step and distributional
+    Q-learning work as with RLlib's own model.
+
+    Example:
+        >>> from course_utils.envs import dict_observation_space
+        >>> catalog = DictDQNCatalog(
+        ...     dict_observation_space(), spaces.Discrete(2),
+        ...     {"num_atoms": 1, "trunk_hiddens": [32]},
+        ... )
+        >>> catalog.latent_dims
+        (32,)
+    """
+
+    @classmethod
+    @override(Catalog)
+    def _get_encoder_config(
+        cls,
+        observation_space: gym.Space,
+        model_config_dict: dict,
+        action_space: gym.Space | None = None,
+    ) -> DictEncoderConfig:
+        return dict_encoder_config(observation_space, model_config_dict)
+
+
+def flatten_observations_connector(
+    env: gym.Env | None = None, spaces: dict | None = None, device: Any = None
+) -> FlattenObservations:
+    """RLlib's env-to-module connector that flattens each dict observation into one vector.
+
+    The signature is the one RLlib calls (``env``, ``spaces``, ``device``). The connector
+    writes the flat vector back into the episode, so the replay buffer, and hence the
+    learner, see flat observations too.
+    """
+    return FlattenObservations()
+
+
+def configure_model(
+    config: AlgorithmConfig,
+    observation_space: spaces.Dict,
+    *,
+    flatten: bool = False,
+    branch_hiddens: Sequence[int] = (32,),
+    trunk_hiddens: Sequence[int] = (64,),
+    head_hiddens: Sequence[int] = (),
+    activation: str = "relu",
+) -> AlgorithmConfig:
+    """Puts the dict model, or RLlib's flattened baseline, into a DQN config (in place).
+
+    Both variants get the same layer widths, so a comparison measures the structure, not
+    the size: the flattened MLP's first layers are as wide as all branches side by side
+    (``len(keys) * width``) and its later layers are the trunk.
+
+    Args:
+        config: A ``DQNConfig`` (changed and returned).
+        observation_space: The env's ``Dict`` observation space (sizes the flat MLP).
+        flatten: ``False``: the per-key :class:`DictEncoder`. ``True``: RLlib's own way, the
+            ``FlattenObservations`` connector plus RLlib's default MLP encoder.
+        branch_hiddens: Layer widths of each key's branch MLP.
+        trunk_hiddens: Layer widths of the shared trunk after the concatenation.
+        head_hiddens: Hidden widths of DQN's Q (and value) heads; empty: one linear layer.
+        activation: Activation of every hidden layer.
+
+    Returns:
+        The same config, for chaining.
+    """
+    shared = {"head_fcnet_hiddens": list(head_hiddens), "head_fcnet_activation": activation}
+    if flatten:
+        num_keys = len(observation_space.spaces)
+        config.env_runners(env_to_module_connector=flatten_observations_connector)
+        config.rl_module(
+            model_config=DefaultModelConfig(
+                fcnet_hiddens=[num_keys * width for width in branch_hiddens] + list(trunk_hiddens),
+                fcnet_activation=activation,
+                **shared,
+            )
+        )
+        return config
+    dict_encoder_config(observation_space, {})  # Fail here, not in an env runner, if unfit.
+    config.env_runners(env_to_module_connector=None)
+    config.rl_module(
+        rl_module_spec=RLModuleSpec(catalog_class=DictDQNCatalog),
+        model_config={
+            **shared,
+            "branch_hiddens": list(branch_hiddens),
+            "branch_activation": activation,
+            "trunk_hiddens": list(trunk_hiddens),
+            "trunk_activation": activation,
+        },
+    )
+    return config

@@ -1,0 +1,377 @@
+"""Training DQN on the dict CartPole: the hyperparameters, the RLlib config, the loop.
+
+Reads top to bottom: :class:`DQNSettings` holds every choice with the reason for its value,
+:func:`build_config` turns it into RLlib's ``DQNConfig``, :func:`train` runs the loop (progress
+bar, per-iteration history, greedy evaluation, early stop, checkpoints, Ctrl-C).
+
+Example:
+    >>> from course_utils.ray_session import ray_session
+    >>> with ray_session():  # doctest: +SKIP
+    ...     result = train(default_settings(), out_dir="runs/demo")
+    >>> result.best_eval_return  # doctest: +SKIP
+    500.0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import torch
+from ray.rllib.algorithms.algorithm import Algorithm
+from ray.rllib.algorithms.dqn import DQNConfig
+from ray.rllib.utils.metrics import (
+    ENV_RUNNER_RESULTS,
+    EPISODE_RETURN_MEAN,
+    LEARNER_RESULTS,
+    NUM_ENV_STEPS_SAMPLED_LIFETIME,
+)
+from tqdm.auto import tqdm
+
+from course_utils.envs import ENV_ID, dict_observation_space, register_with_rllib
+from course_utils.evaluation import evaluate_module
+from course_utils.models import configure_model
+
+FAST_ENV_VAR = "COURSE_FAST"
+"""Set to ``1`` (``make test`` and CI do) to shrink every training budget to seconds."""
+
+
+def fast_mode() -> bool:
+    """Whether ``COURSE_FAST=1`` asks for tiny budgets (tests, CI), not the learner's full run."""
+    return os.environ.get(FAST_ENV_VAR, "0").strip().lower() in {"1", "true", "yes"}
+
+
+@dataclasses.dataclass
+class DQNSettings:
+    """Every hyperparameter of the course's DQN run, each with the reason for its value.
+
+    CartPole is tiny: the environment steps at ~100k steps/s while RLlib's loop pays a fixed
+    overhead on every call (sampling, replay, learner update, metrics). The values below are
+    tuned for *wall time* on a 2-core laptop: few, large calls.
+    """
+
+    # --- Model ---------------------------------------------------------------------------
+    flatten: bool = False
+    """False: the course's per-key dict encoder. True: RLlib's flattened baseline."""
+    branch_hiddens: tuple[int, ...] = (32,)
+    """Widths of each observation key's branch MLP: two numbers in, 32 features out."""
+    trunk_hiddens: tuple[int, ...] = (64,)
+    """Widths of the shared trunk that mixes the cart's and the pole's features."""
+    head_hiddens: tuple[int, ...] = ()
+    """Hidden widths of DQN's Q heads; none: the trunk's features map linearly to Q-values."""
+    dueling: bool = True
+    """Split Q into a state value and per-action advantages: steadier targets on CartPole."""
+    double_q: bool = True
+    """Pick the next action with the online net, value it with the target net (less bias)."""
+
+    # --- Learning ------------------------------------------------------------------------
+    lr: float = 1e-3
+    """Adam step size: large for a small net on a simple task, still stable with clipping."""
+    gamma: float = 0.99
+    """Discount: a horizon of ~100 steps, enough to see the pole start to fall."""
+    n_step: int = 1
+    """Steps summed into each TD target; 1 is plain one-step Q-learning."""
+    grad_clip: float = 40.0
+    """Clips the gradient norm so one bad batch cannot wreck the network."""
+    train_batch_size: int = 128
+    """Transitions per learner update."""
+    training_intensity: float = 16.0
+    """Transitions trained on per transition sampled: how often each one is replayed."""
+    target_network_update_freq: int = 500
+    """Env steps between copies of the online network into the target network."""
+
+    # --- Replay and exploration ----------------------------------------------------------
+    replay_capacity: int = 50_000
+    """Transitions kept for replay: all of a typical run, so nothing useful is forgotten."""
+    prioritized_replay: bool = False
+    """Uniform replay: prioritised sampling costs ~30% of each iteration here for no gain."""
+    learning_starts: int = 1_000
+    """Env steps of random play collected before the first update."""
+    epsilon_start: float = 1.0
+    """Exploration rate at the start: fully random actions."""
+    epsilon_end: float = 0.02
+    """Exploration rate kept after the decay: a little noise, so greedy is not brittle."""
+    epsilon_decay_steps: int = 10_000
+    """Env steps over which epsilon falls linearly from start to end."""
+
+    # --- Sampling ------------------------------------------------------------------------
+    num_env_runners: int = 0
+    """Remote sampling processes; 0 samples in this process, cheapest on 2 cores."""
+    num_envs_per_env_runner: int = 8
+    """CartPoles stepped together: one batched forward pass for 8 env steps."""
+    rollout_fragment_length: int = 8
+    """Steps per env between replay-buffer writes (8 envs x 8 = 64 transitions a call)."""
+    torch_threads: int = 1
+    """PyTorch threads: for nets this small, thread hand-off costs more than it saves."""
+
+    # --- Budget, evaluation, checkpoints ---------------------------------------------------
+    seed: int = 0
+    """Seed for the env runners, the networks and the evaluation episodes."""
+    max_env_steps: int = 60_000
+    """Stop after this many env steps even if the target is not reached."""
+    steps_per_iteration: int = 1_000
+    """Env steps per call of ``algo.train()``: one row of history, one progress update."""
+    eval_every_env_steps: int = 2_000
+    """Greedy evaluation each time training passes another multiple of this many env steps
+    (and after the last iteration); its time counts toward the run's wall time."""
+    eval_episodes: int = 20
+    """Greedy episodes per evaluation; their mean return is the success measure."""
+    target_return: float = 475.0
+    """Early stop once a greedy evaluation's mean return reaches this (CartPole-v1's bar)."""
+    checkpoint_every_iterations: int = 10
+    """Save a checkpoint this often (and always at the end or on Ctrl-C)."""
+
+    def __post_init__(self) -> None:
+        """Checks the settings and says which one is wrong and why."""
+        positive = [
+            "lr",
+            "train_batch_size",
+            "training_intensity",
+            "replay_capacity",
+            "num_envs_per_env_runner",
+            "rollout_fragment_length",
+            "torch_threads",
+            "max_env_steps",
+            "steps_per_iteration",
+            "eval_every_env_steps",
+            "eval_episodes",
+            "checkpoint_every_iterations",
+            "n_step",
+            "target_network_update_freq",
+            "epsilon_decay_steps",
+        ]
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"DQNSettings.{name} must be > 0, got {getattr(self, name)!r}.")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"DQNSettings.gamma must be in (0, 1], got {self.gamma!r}.")
+        if not 0 <= self.epsilon_end <= self.epsilon_start <= 1:
+            raise ValueError(
+                "DQNSettings needs 0 <= epsilon_end <= epsilon_start <= 1, got "
+                f"epsilon_start={self.epsilon_start!r}, epsilon_end={self.epsilon_end!r}."
+            )
+        if self.num_env_runners < 0:
+            raise ValueError(
+                f"DQNSettings.num_env_runners must be >= 0, got {self.num_env_runners!r}."
+            )
+
+
+FAST_BUDGET = {
+    "max_env_steps": 1_500,
+    "steps_per_iteration": 500,
+    "learning_starts": 500,
+    "eval_every_env_steps": 500,
+    "eval_episodes": 3,
+    "checkpoint_every_iterations": 2,
+}
+"""What ``COURSE_FAST=1`` changes: budgets only, never the algorithm or the model."""
+
+
+def default_settings(**overrides: Any) -> DQNSettings:
+    """Returns the course's settings, with fast-mode budgets when ``COURSE_FAST=1``.
+
+    Args:
+        **overrides: Fields to change, e.g. ``seed=1`` or ``flatten=True``; they win over
+            the fast-mode budgets.
+
+    Raises:
+        TypeError: If an override is not a field of :class:`DQNSettings`.
+    """
+    fields = {field.name for field in dataclasses.fields(DQNSettings)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise TypeError(f"Unknown DQNSettings field(s) {unknown}. Known fields: {sorted(fields)}.")
+    budget = FAST_BUDGET if fast_mode() else {}
+    return DQNSettings(**{**budget, **overrides})
+
+
+def build_config(settings: DQNSettings) -> DQNConfig:
+    """Turns :class:`DQNSettings` into RLlib's ``DQNConfig`` for the dict CartPole."""
+    register_with_rllib()
+    replay_type = (
+        "PrioritizedEpisodeReplayBuffer" if settings.prioritized_replay else ("EpisodeReplayBuffer")
+    )
+    config = (
+        DQNConfig()
+        .environment(ENV_ID)
+        .env_runners(
+            num_env_runners=settings.num_env_runners,
+            num_envs_per_env_runner=settings.num_envs_per_env_runner,
+            rollout_fragment_length=settings.rollout_fragment_length,
+        )
+        .training(
+            lr=settings.lr,
+            gamma=settings.gamma,
+            n_step=settings.n_step,
+            grad_clip=settings.grad_clip,
+            train_batch_size_per_learner=settings.train_batch_size,
+            training_intensity=settings.training_intensity,
+            target_network_update_freq=settings.target_network_update_freq,
+            num_steps_sampled_before_learning_starts=settings.learning_starts,
+            replay_buffer_config={"type": replay_type, "capacity": settings.replay_capacity},
+            epsilon=[
+                (0, settings.epsilon_start),
+                (settings.epsilon_decay_steps, settings.epsilon_end),
+            ],
+            dueling=settings.dueling,
+            double_q=settings.double_q,
+        )
+        .reporting(min_sample_timesteps_per_iteration=settings.steps_per_iteration)
+        .debugging(seed=settings.seed)
+    )
+    return configure_model(
+        config,
+        dict_observation_space(),
+        flatten=settings.flatten,
+        branch_hiddens=settings.branch_hiddens,
+        trunk_hiddens=settings.trunk_hiddens,
+        head_hiddens=settings.head_hiddens,
+    )
+
+
+@dataclasses.dataclass
+class TrainingResult:
+    """What :func:`train` leaves behind.
+
+    Attributes:
+        history: One row per iteration: ``iteration``, ``env_steps``, ``time_s``,
+            ``episode_return_mean`` (training episodes, exploration on), ``eval_return_mean``
+            (greedy; NaN where not evaluated), ``loss``.
+        checkpoint: Path of the last checkpoint, or None if none was written.
+        solved: Whether a greedy evaluation reached ``settings.target_return``.
+        interrupted: Whether Ctrl-C ended the run (history and checkpoint are still good).
+        algo: The trained RLlib ``Algorithm``; call ``algo.stop()`` when done with it.
+    """
+
+    history: pd.DataFrame
+    checkpoint: Path | None
+    solved: bool
+    interrupted: bool
+    algo: Algorithm
+
+    @property
+    def best_eval_return(self) -> float:
+        """Best greedy evaluation mean return of the run (NaN if never evaluated)."""
+        values = self.history.get("eval_return_mean", pd.Series(dtype=float)).dropna()
+        return float(values.max()) if len(values) else math.nan
+
+    @property
+    def env_steps(self) -> int:
+        """Env steps sampled in total."""
+        return int(self.history["env_steps"].iloc[-1]) if len(self.history) else 0
+
+
+def iteration_row(result: dict, iteration: int, elapsed: float) -> dict[str, float]:
+    """Picks the course's metrics out of one ``algo.train()`` result dict."""
+    runners = result.get(ENV_RUNNER_RESULTS, {})
+    learner = result.get(LEARNER_RESULTS, {}).get("default_policy", {})
+    return {
+        "iteration": iteration,
+        "env_steps": int(runners.get(NUM_ENV_STEPS_SAMPLED_LIFETIME, 0)),
+        "time_s": round(elapsed, 3),
+        "episode_return_mean": float(runners.get(EPISODE_RETURN_MEAN, math.nan)),
+        "eval_return_mean": math.nan,
+        "loss": float(learner.get("qf_loss", math.nan)),
+    }
+
+
+def train(
+    settings: DQNSettings | None = None,
+    *,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+    on_iteration: Callable[[pd.DataFrame], None] | None = None,
+    algo: Algorithm | None = None,
+) -> TrainingResult:
+    """Trains DQN until a greedy evaluation reaches the target or the budget runs out.
+
+    Needs a running Ray (see :func:`course_utils.ray_session.ray_session`).
+
+    Args:
+        settings: The hyperparameters; :func:`default_settings` if None.
+        out_dir: Where checkpoints go (``out_dir/checkpoint``); None: no checkpoints.
+        progress: Show a tqdm progress bar over env steps (Jupyter or terminal).
+        on_iteration: Called with the history so far after every iteration, e.g. to redraw
+            a live learning curve.
+        algo: An algorithm to continue training (e.g. restored from a checkpoint); None
+            builds a new one from ``settings``. Its env-step counter carries on.
+
+    Returns:
+        A :class:`TrainingResult`. On Ctrl-C the loop stops cleanly: the history so far is
+        kept and a checkpoint of the current state is written (if ``out_dir`` is set).
+    """
+    settings = settings or default_settings()
+    torch.set_num_threads(settings.torch_threads)
+    algo = algo or build_config(settings).build_algo()
+    checkpoint_dir = Path(out_dir) / "checkpoint" if out_dir is not None else None
+    rows: list[dict[str, float]] = []
+    solved = interrupted = False
+    checkpoint: Path | None = None
+    start = time.perf_counter()
+    bar = tqdm(total=settings.max_env_steps, unit="step", disable=not progress, desc="DQN")
+    try:
+        iteration = 0
+        next_evaluation = settings.eval_every_env_steps
+        while not rows or rows[-1]["env_steps"] < settings.max_env_steps:
+            iteration += 1
+            row = iteration_row(algo.train(), iteration, time.perf_counter() - start)
+            is_last = row["env_steps"] >= settings.max_env_steps
+            if row["env_steps"] >= next_evaluation or is_last:
+                every = settings.eval_every_env_steps
+                next_evaluation = (row["env_steps"] // every + 1) * every
+                evaluation = evaluate_module(
+                    algo.get_module(),
+                    flatten=settings.flatten,
+                    episodes=settings.eval_episodes,
+                    seed=settings.seed + 10_000,
+                )
+                row["eval_return_mean"] = evaluation.mean_return
+                solved = evaluation.mean_return >= settings.target_return
+            row["time_s"] = round(time.perf_counter() - start, 3)
+            rows.append(row)
+            bar.update(row["env_steps"] - bar.n)
+            bar.set_postfix(
+                train_return=f"{row['episode_return_mean']:.0f}",
+                eval_return=f"{row['eval_return_mean']:.0f}",
+            )
+            if on_iteration is not None:
+                on_iteration(pd.DataFrame(rows))
+            if checkpoint_dir and iteration % settings.checkpoint_every_iterations == 0:
+                checkpoint = Path(algo.save_to_path(checkpoint_dir))
+            if solved:
+                break
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    if checkpoint_dir is not None:
+        checkpoint = Path(algo.save_to_path(checkpoint_dir))
+    return TrainingResult(
+        history=pd.DataFrame(rows, columns=list(iteration_row({}, 0, 0.0))),
+        checkpoint=checkpoint,
+        solved=solved,
+        interrupted=interrupted,
+        algo=algo,
+    )
+
+
+def restore(checkpoint: str | Path) -> Algorithm:
+    """Rebuilds a trained algorithm from ``train``'s checkpoint folder (Ray must be running).
+
+    Raises:
+        FileNotFoundError: If the folder does not exist or holds no RLlib checkpoint.
+    """
+    path = Path(checkpoint)
+    if not (path / "rllib_checkpoint.json").is_file():
+        raise FileNotFoundError(
+            f"No RLlib checkpoint in {path}. Pass the 'checkpoint' folder that train() "
+            "wrote, e.g. runs/latest/checkpoint."
+        )
+    register_with_rllib()
+    return Algorithm.from_checkpoint(str(path.resolve()))
