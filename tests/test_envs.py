@@ -1,0 +1,381 @@
+"""The dict CartPole: a valid Gymnasium env, CartPole-v1 with its observation split in two."""
+
+from __future__ import annotations
+
+import doctest
+import math
+import re
+import warnings
+from collections.abc import Callable, Iterator
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from gymnasium.wrappers import TimeLimit
+from ray.rllib.env.env_context import EnvContext
+
+from course_utils import envs
+from course_utils.envs import (
+    ALLOWED_CONFIG_KEYS,
+    ENV_ID,
+    MAX_EPISODE_STEPS,
+    CartPoleWithDict,
+    dict_observation_space,
+    make_env,
+    register_env,
+    to_dict_observation,
+)
+
+# check_env warns about every infinite Box bound. The velocities are unbounded by design, as in
+# CartPole-v1, so exactly these warnings are expected; any other warning fails the test.
+INFINITE_BOUND_WARNING = r"A Box observation space (minimum|maximum) value is -?infinity"
+# check_env also warns that a made env is wrapped; checking gym.make's env is the point here.
+WRAPPED_ENV_WARNING = r"is different from the unwrapped version"
+
+Controller = Callable[[np.ndarray], int]
+
+
+def balancing_controller(state: np.ndarray) -> int:
+    """Pushes the cart toward the side the pole falls to; keeps CartPole up for 500 steps.
+
+    Args:
+        state: CartPole's flat ``[x, x_dot, theta, theta_dot]``.
+
+    Returns:
+        The action, 1 (push right) when the pole leans or turns right, else 0.
+    """
+    return int(state[2] + 0.5 * state[3] > 0)
+
+
+def random_controller(seed: int) -> Controller:
+    """Returns a controller that ignores the state and pushes at random, reproducibly.
+
+    Args:
+        seed: Seed of the action sequence.
+    """
+    rng = np.random.default_rng(seed)
+    return lambda _state: int(rng.integers(2))
+
+
+def flat(observation: dict[str, np.ndarray]) -> np.ndarray:
+    """Joins a dict observation back into CartPole's flat order."""
+    return np.concatenate([observation["cart"], observation["pole"]])
+
+
+@pytest.fixture
+def env() -> Iterator[CartPoleWithDict]:
+    """A bare (unwrapped, unlimited) dict CartPole, closed afterwards."""
+    environment = CartPoleWithDict()
+    yield environment
+    environment.close()
+
+
+def _check_env_warnings(environment: gym.Env, *expected: str) -> list[str]:
+    """Runs Gymnasium's check_env and returns the warnings that match none of ``expected``."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(environment)
+    messages = [str(w.message) for w in caught]
+    return [m for m in messages if not any(re.search(p, m) for p in expected)]
+
+
+def test_check_env_passes_on_unwrapped_env() -> None:
+    """check_env passes on the env itself (with a spec, so every render mode is tried too)."""
+    environment = gym.make(ENV_ID).unwrapped
+    assert isinstance(environment, CartPoleWithDict)
+    try:
+        unexpected = _check_env_warnings(environment, INFINITE_BOUND_WARNING)
+    finally:
+        environment.close()
+    assert not unexpected, unexpected
+
+
+def test_check_env_passes_on_made_env() -> None:
+    """check_env passes on gym.make(ENV_ID), wrappers included."""
+    environment = gym.make(ENV_ID)
+    try:
+        unexpected = _check_env_warnings(environment, INFINITE_BOUND_WARNING, WRAPPED_ENV_WARNING)
+    finally:
+        environment.close()
+    assert not unexpected, unexpected
+
+
+def _random_episode(seed: int, max_steps: int = 100) -> list[dict[str, np.ndarray]]:
+    """Plays one episode with actions sampled from the env's action space seeded by ``seed``."""
+    environment = gym.make(ENV_ID)
+    environment.action_space.seed(seed)
+    observation, _ = environment.reset(seed=seed)
+    observations = [observation]
+    for _ in range(max_steps):
+        observation, _, terminated, truncated, _ = environment.step(
+            environment.action_space.sample()
+        )
+        observations.append(observation)
+        if terminated or truncated:
+            break
+    environment.close()
+    return observations
+
+
+def test_same_seed_gives_the_same_episode() -> None:
+    """Reset and action space seeded alike give identical observations, step by step."""
+    first, second = _random_episode(seed=7), _random_episode(seed=7)
+    assert len(first) == len(second) > 2
+    for a, b in zip(first, second, strict=True):
+        np.testing.assert_array_equal(a["cart"], b["cart"])
+        np.testing.assert_array_equal(a["pole"], b["pole"])
+
+
+def test_different_seeds_give_different_starts(env: CartPoleWithDict) -> None:
+    """Different seeds start from different states; each start lies in [-0.05, 0.05]."""
+    starts = [flat(env.reset(seed=seed)[0]) for seed in range(5)]
+    assert len({tuple(start) for start in starts}) == len(starts)
+    assert all(np.all(np.abs(start) <= 0.05) for start in starts)
+
+
+def _compare_with_cartpole(seed: int, controller: Controller, **kwargs: object) -> tuple[int, bool]:
+    """Runs CartPole-v1 and the dict CartPole side by side and asserts they agree at every step.
+
+    Args:
+        seed: The reset seed, the same for both.
+        controller: Chooses each action from CartPole-v1's flat observation; both envs get it.
+        **kwargs: Passed to both ``gym.make`` calls.
+
+    Returns:
+        ``(steps, truncated)`` of the episode.
+    """
+    reference, dict_env = gym.make("CartPole-v1", **kwargs), gym.make(ENV_ID, **kwargs)
+    expected, _ = reference.reset(seed=seed)
+    observation, _ = dict_env.reset(seed=seed)
+    steps, done, truncated = 0, False, False
+    while not done:
+        assert observation["cart"].dtype == observation["pole"].dtype == np.float32
+        np.testing.assert_array_equal(observation["cart"], expected[0:2])
+        np.testing.assert_array_equal(observation["pole"], expected[2:4])
+        action = controller(expected)
+        expected, reward_ref, terminated_ref, truncated_ref, _ = reference.step(action)
+        observation, reward, terminated, truncated, _ = dict_env.step(action)
+        steps += 1
+        assert (reward, terminated, truncated) == (reward_ref, terminated_ref, truncated_ref), (
+            f"step {steps}"
+        )
+        done = terminated or truncated
+    np.testing.assert_array_equal(flat(observation), expected)
+    reference.close()
+    dict_env.close()
+    return steps, truncated
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_balanced_episode_equals_cartpole_until_truncation(seed: int) -> None:
+    """A balanced episode matches CartPole-v1 at every step and truncates at step 500."""
+    steps, truncated = _compare_with_cartpole(seed, balancing_controller)
+    assert (steps, truncated) == (MAX_EPISODE_STEPS, True)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_random_episode_equals_cartpole_until_termination(seed: int) -> None:
+    """A random episode matches CartPole-v1 at every step and ends by termination."""
+    steps, truncated = _compare_with_cartpole(seed, random_controller(seed))
+    assert steps < MAX_EPISODE_STEPS
+    assert not truncated
+
+
+def test_sutton_barto_reward_equals_cartpole() -> None:
+    """With sutton_barto_reward=True the rewards (0, then -1 on failure) match CartPole-v1."""
+    steps, truncated = _compare_with_cartpole(5, random_controller(5), sutton_barto_reward=True)
+    assert steps < MAX_EPISODE_STEPS and not truncated
+
+
+def test_observation_space_keys_shapes_dtypes_and_bounds() -> None:
+    """The space is Dict(cart, pole) of float32 (2,) Boxes with CartPole-v1's bounds."""
+    space = dict_observation_space()
+    assert list(space.keys()) == ["cart", "pole"]
+    for key in ("cart", "pole"):
+        assert space[key].shape == (2,)
+        assert space[key].dtype == np.float32
+    assert space["cart"].high[0] == pytest.approx(4.8)
+    assert space["pole"].high[0] == pytest.approx(2 * math.radians(12))
+    assert space["pole"].high[0] == pytest.approx(0.418, abs=1e-3)
+    for key in ("cart", "pole"):
+        np.testing.assert_array_equal(space[key].low, -space[key].high)
+        assert space[key].high[1] == np.inf
+    flat_space = gym.make("CartPole-v1").observation_space
+    np.testing.assert_array_equal(
+        np.concatenate([space["cart"].high, space["pole"].high]), flat_space.high
+    )
+    assert CartPoleWithDict().observation_space == space
+
+
+def test_every_observation_of_an_episode_is_in_the_space() -> None:
+    """The space contains the reset observation and every step's, up to the episode's end."""
+    environment = gym.make(ENV_ID)
+    observation, _ = environment.reset(seed=11)
+    observations = [observation]
+    done = False
+    while not done:
+        observation, _, terminated, truncated, _ = environment.step(
+            balancing_controller(flat(observation))
+        )
+        observations.append(observation)
+        done = terminated or truncated
+    assert len(observations) == MAX_EPISODE_STEPS + 1
+    for index, observation in enumerate(observations):
+        assert environment.observation_space.contains(observation), (index, observation)
+    environment.close()
+
+
+def test_to_dict_observation_splits_and_copies() -> None:
+    """The flat state splits into float32 cart/pole arrays that do not alias the input."""
+    state = np.array([1.0, 2.0, 3.0, 4.0])
+    observation = to_dict_observation(state)
+    np.testing.assert_array_equal(observation["cart"], [1.0, 2.0])
+    np.testing.assert_array_equal(observation["pole"], [3.0, 4.0])
+    state32 = state.astype(np.float32)
+    to_dict_observation(state32)["cart"][0] = 99.0
+    assert state32[0] == 1.0
+
+
+def _assert_rgb_frame(frame: object) -> None:
+    """Asserts that ``frame`` is a non-blank (H, W, 3) uint8 picture."""
+    assert isinstance(frame, np.ndarray)
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.shape[0] > 0 and frame.shape[1] > 0
+    assert frame.dtype == np.uint8
+    assert frame.min() < frame.max(), "the frame is blank"
+
+
+def test_rgb_array_render_headless() -> None:
+    """render_mode="rgb_array" returns an (H, W, 3) uint8 frame on a machine with no screen."""
+    environment = gym.make(ENV_ID, render_mode="rgb_array")
+    environment.reset(seed=0)
+    frame = environment.render()
+    environment.close()
+    _assert_rgb_frame(frame)
+
+
+@pytest.mark.parametrize(
+    "config",
+    [{"render_mode": "rgb_array"}, EnvContext({"render_mode": "rgb_array"}, worker_index=1)],
+    ids=["dict", "EnvContext"],
+)
+def test_env_config_style_construction(config: dict) -> None:
+    """RLlib's style, one env_config (a dict or an EnvContext), configures the env."""
+    environment = CartPoleWithDict(config)
+    assert environment.render_mode == "rgb_array"
+    environment.reset(seed=0)
+    _assert_rgb_frame(environment.render())
+    environment.close()
+
+
+def test_keyword_arguments_override_env_config() -> None:
+    """Gymnasium keyword arguments win over the env_config's values."""
+    environment = CartPoleWithDict({"render_mode": "rgb_array"}, render_mode=None)
+    assert environment.render_mode is None
+    environment = CartPoleWithDict({"sutton_barto_reward": True})
+    environment.reset(seed=0)
+    assert environment.step(0)[1] == 0.0
+
+
+@pytest.mark.parametrize("action", [2, -1, "left", 0.5])
+def test_invalid_action_raises_value_error(env: CartPoleWithDict, action: object) -> None:
+    """An action outside Discrete(2) raises ValueError naming the action and the allowed 0/1."""
+    env.reset(seed=0)
+    expected = (
+        rf"Invalid action {re.escape(repr(action))} .*use 0 \(push left\) or 1 \(push right\)"
+    )
+    with pytest.raises(ValueError, match=expected):
+        env.step(action)
+
+
+@pytest.mark.parametrize("action", [0, 1, np.int64(1)])
+def test_valid_actions_are_accepted(env: CartPoleWithDict, action: object) -> None:
+    """0, 1 and NumPy integers (what RLlib passes) step the env."""
+    env.reset(seed=0)
+    observation, reward, *_ = env.step(action)
+    assert reward == 1.0 and set(observation) == {"cart", "pole"}
+
+
+def test_step_before_reset_raises_runtime_error(env: CartPoleWithDict) -> None:
+    """step() before reset() raises RuntimeError telling the learner to call reset first."""
+    with pytest.raises(RuntimeError, match=r"step\(\) was called before reset\(\).*env\.reset"):
+        env.step(0)
+
+
+def test_unknown_env_config_key_raises_value_error() -> None:
+    """An unknown env_config key raises ValueError naming it and listing the allowed keys."""
+    allowed = re.escape(str(list(ALLOWED_CONFIG_KEYS)))
+    with pytest.raises(ValueError, match=rf"\['colour'\].*Allowed keys: {allowed}"):
+        CartPoleWithDict({"colour": "red"})
+    with pytest.raises(ValueError, match=rf"\['gravity'\].*Allowed keys: {allowed}"):
+        make_env({"gravity": 1.0})  # what an RLlib env runner calls
+
+
+@pytest.mark.parametrize("config", [["render_mode", "rgb_array"], "rgb_array", 1])
+def test_non_dict_env_config_raises_type_error(config: object) -> None:
+    """A config that is not a mapping raises TypeError naming its type and showing a dict."""
+    name = type(config).__name__
+    with pytest.raises(
+        TypeError, match=rf"as a dict, got {name} .*\{{'render_mode': 'rgb_array'\}}"
+    ):
+        CartPoleWithDict(config)  # type: ignore[arg-type]
+
+
+def test_unknown_render_mode_raises_value_error() -> None:
+    """An unknown render mode raises ValueError naming it and the modes that exist."""
+    with pytest.raises(ValueError, match=r"Unknown render_mode 'rgb'.*'human'.*'rgb_array'"):
+        CartPoleWithDict({"render_mode": "rgb"})
+
+
+def test_env_id_is_registered_with_cartpole_v1_limit() -> None:
+    """ENV_ID is in Gymnasium's registry, pointing at the class, with a 500-step limit."""
+    assert ENV_ID in gym.registry
+    spec = gym.spec(ENV_ID)
+    assert spec.max_episode_steps == MAX_EPISODE_STEPS == 500
+    assert spec.entry_point == "course_utils.envs:CartPoleWithDict"
+    assert spec.reward_threshold == gym.spec("CartPole-v1").reward_threshold
+
+
+def test_register_env_again_is_a_silent_no_op() -> None:
+    """A second register_env() neither warns (Gymnasium warns on overriding) nor swaps the spec."""
+    spec = gym.registry[ENV_ID]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        register_env()
+    assert gym.registry[ENV_ID] is spec
+
+
+def test_make_env_adds_time_limit_and_passes_config() -> None:
+    """make_env(env_config) gives the registered env: TimeLimit(500) and the config applied."""
+    environment = make_env({"render_mode": "rgb_array"})
+    wrapper: gym.Env = environment
+    limits = []
+    while isinstance(wrapper, gym.Wrapper):
+        if isinstance(wrapper, TimeLimit):
+            limits.append(wrapper)
+        wrapper = wrapper.env
+    assert len(limits) == 1
+    assert environment.spec is not None and environment.spec.max_episode_steps == 500
+    assert isinstance(environment.unwrapped, CartPoleWithDict)
+    assert environment.unwrapped.render_mode == "rgb_array"
+    assert isinstance(make_env().unwrapped, CartPoleWithDict)
+    environment.close()
+
+
+def test_register_with_rllib_registers_the_creator() -> None:
+    """register_with_rllib() puts make_env in RLlib's registry under ENV_ID."""
+    from ray.tune.registry import ENV_CREATOR, _global_registry
+
+    envs.register_with_rllib()
+    assert _global_registry.contains(ENV_CREATOR, ENV_ID)
+    creator = _global_registry.get(ENV_CREATOR, ENV_ID)
+    environment = creator(EnvContext({}, worker_index=0))
+    assert isinstance(environment.unwrapped, CartPoleWithDict)
+    environment.close()
+
+
+def test_module_docstring_examples_run() -> None:
+    """Every >>> example in course_utils.envs runs and prints what its docstring says."""
+    results = doctest.testmod(envs, optionflags=doctest.ELLIPSIS)
+    assert results.attempted >= 5, "the docstring examples were not found"
+    assert results.failed == 0

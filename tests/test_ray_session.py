@@ -1,0 +1,286 @@
+"""The Ray session helper: a small local Ray, or a cluster's, always shut down after the block.
+
+Each Ray start costs seconds, so the tests start as few as they can: two local sessions and one
+external cluster that two connections share.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import psutil
+import pytest
+import ray
+
+from course_utils.ray_session import DEFAULT_OBJECT_STORE_BYTES, ray_session
+
+RAY_CORE_PROCESSES = {"raylet", "gcs_server"}
+SHUTDOWN_GRACE_S = 10.0
+CLUSTER_START_TIMEOUT_S = 90.0
+SMALL_OBJECT_STORE_BYTES = 100 * 1024**2  # above Ray's 75 MiB minimum, below the default
+EXTERNAL_OBJECT_STORE_BYTES = 96 * 1024**2
+
+
+class LessonError(Exception):
+    """An error raised by a learner's code inside the ``with`` block."""
+
+
+@dataclass
+class InitCalls:
+    """What the helper passed to ``ray.init`` and what it got back, one entry per call."""
+
+    kwargs: list[dict[str, Any]]
+    contexts: list[Any]
+
+
+@pytest.fixture(autouse=True)
+def _clean_ray(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    """Runs each test with no RAY_ADDRESS and no Ray; stops a Ray that a failed test left."""
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert not ray.is_initialized(), "Ray was running before the test"
+    yield
+    if ray.is_initialized():
+        ray.shutdown()
+        pytest.fail("Ray was still running after the test")
+
+
+@pytest.fixture
+def init_calls(monkeypatch: pytest.MonkeyPatch) -> InitCalls:
+    """Records the arguments of every real ``ray.init`` the helper makes."""
+    calls = InitCalls(kwargs=[], contexts=[])
+    real_init = ray.init
+
+    def recording_init(*args: Any, **kwargs: Any) -> Any:
+        assert not args, "the helper passes ray.init's arguments by keyword"
+        calls.kwargs.append(kwargs)
+        context = real_init(**kwargs)
+        calls.contexts.append(context)
+        return context
+
+    monkeypatch.setattr(ray, "init", recording_init)
+    return calls
+
+
+def _descendants(pid: int | None = None) -> set[psutil.Process]:
+    """Returns the processes below ``pid`` (default: this process), at any depth."""
+    return set(psutil.Process(pid).children(recursive=True))
+
+
+def _is_alive(process: psutil.Process) -> bool:
+    """Tells whether ``process`` still runs; a zombie (dead, not yet reaped) does not."""
+    try:
+        return process.is_running() and process.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+def _survivors(processes: set[psutil.Process], timeout: float = SHUTDOWN_GRACE_S) -> list[str]:
+    """Waits up to ``timeout`` seconds for ``processes`` to end.
+
+    Returns:
+        ``"pid name"`` of each process still alive at the end, or an empty list.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        alive = [p for p in processes if _is_alive(p)]
+        if not alive or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    return [f"{p.pid} {name}" for p in alive if (name := _name(p))]
+
+
+def _name(process: psutil.Process) -> str:
+    """Returns the process's name, or "" if it has already ended."""
+    try:
+        return process.name()
+    except psutil.NoSuchProcess:
+        return ""
+
+
+def _kill(processes: set[psutil.Process]) -> None:
+    """Kills ``processes`` (all started by this test run), ignoring those already gone."""
+    for process in processes:
+        if _is_alive(process):
+            with contextlib.suppress(psutil.NoSuchProcess):
+                process.kill()
+
+
+def test_local_session_has_asked_size_and_stops_cleanly(init_calls: InitCalls) -> None:
+    """num_cpus=1 gives a 1-CPU Ray with no dashboard and a bounded store; all of it stops."""
+    before = _descendants()
+    with ray_session(num_cpus=1) as resources:
+        started = _descendants() - before
+        names = {_name(p) for p in started}
+        assert ray.is_initialized()
+        assert resources["CPU"] == 1.0
+        assert ray.cluster_resources()["CPU"] == 1.0
+        assert resources["object_store_memory"] == DEFAULT_OBJECT_STORE_BYTES
+        assert ray.get(ray.remote(lambda: 6 * 7).remote()) == 42, "the session runs tasks"
+    assert not ray.is_initialized()
+    assert names >= RAY_CORE_PROCESSES, f"expected raylet and gcs_server among {names}"
+    try:
+        survivors = _survivors(started)
+        assert not survivors, f"Ray processes left after the block: {survivors}"
+    finally:
+        _kill(started)
+    [kwargs] = init_calls.kwargs
+    assert kwargs["num_cpus"] == 1
+    assert kwargs["include_dashboard"] is False
+    assert kwargs["object_store_memory"] == DEFAULT_OBJECT_STORE_BYTES
+    assert kwargs["logging_level"] == logging.WARNING
+    assert "address" not in kwargs
+    assert not init_calls.contexts[0].dashboard_url, "no dashboard should be served"
+
+
+def test_exception_in_block_propagates_and_ray_stops(init_calls: InitCalls) -> None:
+    """An error in the block reaches the caller and Ray still stops; a nested session is refused."""
+    before = _descendants()
+    started: set[psutil.Process] = set()
+    with (
+        pytest.raises(LessonError, match="learner's bug"),
+        ray_session(num_cpus=1, object_store_memory=SMALL_OBJECT_STORE_BYTES) as resources,
+    ):
+        started = _descendants() - before
+        names = {_name(p) for p in started}
+        assert resources["object_store_memory"] == SMALL_OBJECT_STORE_BYTES
+        with (
+            pytest.raises(RuntimeError, match=r"already running.*ray\.shutdown\(\)"),
+            ray_session(num_cpus=1),
+        ):
+            pytest.fail("a second session opened while Ray was running")
+        assert ray.is_initialized(), "the refused second session must leave the first running"
+        raise LessonError("learner's bug")
+    assert not ray.is_initialized()
+    assert names >= RAY_CORE_PROCESSES, f"expected raylet and gcs_server among {names}"
+    try:
+        survivors = _survivors(started)
+        assert not survivors, f"Ray processes left after the error: {survivors}"
+    finally:
+        _kill(started)
+    assert len(init_calls.kwargs) == 1, "the refused session must not call ray.init"
+
+
+@pytest.mark.parametrize("num_cpus", [0, -1])
+def test_num_cpus_below_one_raises_value_error(num_cpus: int, init_calls: InitCalls) -> None:
+    """num_cpus below 1 raises ValueError naming the value, before Ray starts."""
+    with (
+        pytest.raises(ValueError, match=rf"num_cpus must be at least 1, got {num_cpus}"),
+        ray_session(num_cpus=num_cpus),
+    ):
+        pytest.fail("the block ran")
+    assert not init_calls.kwargs
+    assert not ray.is_initialized()
+
+
+@dataclass
+class ExternalCluster:
+    """A Ray cluster that another process started, as a learner's cluster would be."""
+
+    address: str
+    owner: subprocess.Popen[bytes]
+    processes: set[psutil.Process]
+
+
+_CLUSTER_SCRIPT = textwrap.dedent(
+    f"""
+    import logging, os, sys
+    import ray
+
+    context = ray.init(
+        num_cpus=1,
+        object_store_memory={EXTERNAL_OBJECT_STORE_BYTES},
+        include_dashboard=False,
+        logging_level=logging.WARNING,
+    )
+    with open(sys.argv[1] + ".part", "w") as file:
+        file.write(context.address_info["gcs_address"])
+    os.replace(sys.argv[1] + ".part", sys.argv[1])
+    sys.stdin.read()  # until the test closes our stdin
+    ray.shutdown()
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def external_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ExternalCluster]:
+    """A 1-CPU Ray started by a child Python process; stopped by closing its stdin."""
+    folder = tmp_path_factory.mktemp("external_ray")
+    address_file, log_path = folder / "address", folder / "cluster.log"
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    with log_path.open("wb") as log:
+        owner = subprocess.Popen(
+            [sys.executable, "-c", _CLUSTER_SCRIPT, str(address_file)],
+            stdin=subprocess.PIPE,
+            stdout=log,
+            stderr=log,
+            env=env,
+        )
+    processes: set[psutil.Process] = set()
+    try:
+        deadline = time.monotonic() + CLUSTER_START_TIMEOUT_S
+        while not address_file.exists():
+            if owner.poll() is not None or time.monotonic() > deadline:
+                pytest.fail(f"the external Ray did not start:\n{_read(log_path)}")
+            time.sleep(0.2)
+        processes = _descendants(owner.pid)
+        yield ExternalCluster(address_file.read_text(), owner, processes)
+    finally:
+        assert owner.stdin is not None
+        owner.stdin.close()
+        try:
+            owner.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            owner.kill()
+            owner.wait(timeout=30)
+        if _survivors(processes):
+            _kill(processes)
+
+
+def _read(path: Path) -> str:
+    """Returns a log file's text, or a note that it is missing."""
+    return path.read_text(errors="replace") if path.exists() else f"({path} missing)"
+
+
+def _assert_cluster_alive(cluster: ExternalCluster) -> None:
+    """Asserts that the external cluster's owner and its raylet still run."""
+    assert cluster.owner.poll() is None, "leaving the session stopped the cluster's owner"
+    raylets = [p for p in cluster.processes if _name(p) == "raylet"]
+    assert raylets and all(map(_is_alive, raylets)), "leaving the session stopped the raylet"
+
+
+def test_ray_address_env_joins_that_cluster(
+    monkeypatch: pytest.MonkeyPatch, external_cluster: ExternalCluster, init_calls: InitCalls
+) -> None:
+    """With RAY_ADDRESS set, the session joins that cluster (its sizes apply) and leaves it up."""
+    monkeypatch.setenv("RAY_ADDRESS", external_cluster.address)
+    with ray_session(num_cpus=2) as resources:
+        assert ray.get_runtime_context().gcs_address == external_cluster.address
+        assert resources["CPU"] == 1.0, "the cluster's CPUs, not num_cpus=2"
+        assert resources["object_store_memory"] == EXTERNAL_OBJECT_STORE_BYTES
+    assert not ray.is_initialized()
+    _assert_cluster_alive(external_cluster)
+    [kwargs] = init_calls.kwargs
+    assert kwargs["address"] == external_cluster.address
+    assert "num_cpus" not in kwargs and "object_store_memory" not in kwargs
+
+
+def test_address_argument_wins_over_ray_address(
+    monkeypatch: pytest.MonkeyPatch, external_cluster: ExternalCluster
+) -> None:
+    """An explicit address argument is used even when RAY_ADDRESS names another cluster."""
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")  # nothing listens there
+    with ray_session(address=external_cluster.address) as resources:
+        assert ray.get_runtime_context().gcs_address == external_cluster.address
+        assert resources["CPU"] == 1.0
+    assert not ray.is_initialized()
+    _assert_cluster_alive(external_cluster)
