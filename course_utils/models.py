@@ -294,11 +294,12 @@ def configure_model(
         num_keys = len(observation_space.spaces)
         config.env_runners(env_to_module_connector=flatten_observations_connector)
         config.rl_module(
+            rl_module_spec=None,  # RLlib's default module and catalog, even if set before.
             model_config=DefaultModelConfig(
                 fcnet_hiddens=[num_keys * width for width in branch_hiddens] + list(trunk_hiddens),
                 fcnet_activation=activation,
                 **shared,
-            )
+            ),
         )
         return config
     dict_encoder_config(observation_space, {})  # Fail here, not in an env runner, if unfit.

@@ -55,6 +55,8 @@ def ray_session(
             "code inside the session that is already open."
         )
     address = address or os.environ.get("RAY_ADDRESS") or None
+    if address == "local":  # Ray's own word for "start a new local instance".
+        address = None
     if address:
         ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
     else:

@@ -1,0 +1,233 @@
+"""Time to solve the dict CartPole: wall seconds until a greedy evaluation reaches 475.
+
+For each configuration and seed, one run after another in this process: the clock starts
+before ``ray.init`` and stops at the first greedy evaluation (20 episodes, every
+``--eval-every`` env steps; evaluation time counts) whose mean return is >= 475, or at the
+time cap (reported as unsolved, never hidden).
+
+Configurations:
+    dict         the course default (DQNSettings()) with the per-key dict encoder
+    flat         the same hyperparameters with RLlib's flattened baseline
+    rllib_tuned  RLlib's own tuned DQN CartPole hyperparameters (its tuned example
+                 cartpole_dqn.py) on the dict env, flattened as RLlib teaches
+
+Usage:
+    python benchmarks/time_to_solve.py                       # all configs, seeds 0 1 2
+    python benchmarks/time_to_solve.py --configs dict --seeds 0 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import statistics
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import psutil
+from ray.rllib.algorithms.algorithm import Algorithm
+from ray.rllib.algorithms.dqn import DQNConfig
+from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+
+from course_utils.envs import ENV_ID, register_with_rllib
+from course_utils.models import flatten_observations_connector
+from course_utils.ray_session import ray_session
+from course_utils.training import DQNSettings, build_config, train
+
+SOLVED_RETURN = 475.0
+EVAL_EPISODES = 20
+
+
+def rllib_tuned_config(seed: int) -> DQNConfig:
+    """RLlib's tuned CartPole DQN (tuned_examples/dqn/cartpole_dqn.py), flattened dict obs.
+
+    Everything the tuned example sets is set the same here; what it leaves to RLlib's
+    defaults (rollout fragment, one env per runner, no training intensity) stays default.
+    """
+    register_with_rllib()
+    return (
+        DQNConfig()
+        .environment(ENV_ID)
+        .env_runners(num_env_runners=0, env_to_module_connector=flatten_observations_connector)
+        .training(
+            lr=0.0005,
+            train_batch_size_per_learner=32,
+            replay_buffer_config={
+                "type": "PrioritizedEpisodeReplayBuffer",
+                "capacity": 50000,
+                "alpha": 0.6,
+                "beta": 0.4,
+            },
+            n_step=(2, 5),
+            double_q=True,
+            dueling=True,
+            epsilon=[(0, 1.0), (10000, 0.02)],
+        )
+        .rl_module(
+            model_config=DefaultModelConfig(
+                fcnet_hiddens=[256],
+                fcnet_activation="tanh",
+                fcnet_bias_initializer="zeros_",
+                head_fcnet_bias_initializer="zeros_",
+                head_fcnet_hiddens=[256],
+            )
+        )
+        .debugging(seed=seed)
+    )
+
+
+@dataclasses.dataclass
+class Configuration:
+    """A benchmarked configuration: loop settings and how to build its algorithm."""
+
+    settings: Callable[[int], DQNSettings]
+    build: Callable[[DQNSettings], Algorithm]
+
+
+CONFIGURATIONS = {
+    "dict": Configuration(
+        settings=lambda seed: DQNSettings(seed=seed),
+        build=lambda settings: build_config(settings).build_algo(),
+    ),
+    "flat": Configuration(
+        settings=lambda seed: DQNSettings(seed=seed, flatten=True),
+        build=lambda settings: build_config(settings).build_algo(),
+    ),
+    "rllib_tuned": Configuration(
+        settings=lambda seed: DQNSettings(seed=seed, flatten=True),
+        build=lambda settings: rllib_tuned_config(settings.seed)
+        .reporting(min_sample_timesteps_per_iteration=settings.steps_per_iteration)
+        .build_algo(),
+    ),
+}
+
+
+class PeakMemory:
+    """Samples the resident memory of this process and its children (Ray's workers)."""
+
+    def __init__(self, interval_s: float = 0.2) -> None:
+        self.interval_s = interval_s
+        self.peak_bytes = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _sample(self) -> int:
+        process = psutil.Process()
+        total = process.memory_info().rss
+        for child in process.children(recursive=True):
+            try:
+                total += child.memory_info().rss
+            except psutil.Error:
+                pass  # A worker that exited between listing and reading.
+        return total
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.peak_bytes = max(self.peak_bytes, self._sample())
+            self._stop.wait(self.interval_s)
+
+    def __enter__(self) -> PeakMemory:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.peak_bytes = max(self.peak_bytes, self._sample())
+
+
+def run_once(name: str, seed: int, *, eval_every: int, cap_s: float, max_steps: int) -> dict:
+    """One timed run; returns the benchmark record."""
+    configuration = CONFIGURATIONS[name]
+    settings = dataclasses.replace(
+        configuration.settings(seed),
+        eval_every_env_steps=eval_every,
+        eval_episodes=EVAL_EPISODES,
+        target_return=SOLVED_RETURN,
+        max_env_steps=max_steps,
+    )
+    with PeakMemory() as memory:
+        start = time.perf_counter()
+        with ray_session():
+            algo = configuration.build(settings)
+            result = train(
+                settings,
+                algo=algo,
+                progress=False,
+                on_iteration=lambda history: _stop_at_cap(start, cap_s),
+            )
+            wall = time.perf_counter() - start  # The clock stops at the solving evaluation.
+            algo.stop()
+    steps = result.env_steps
+    return {
+        "config": name,
+        "seed": seed,
+        "solved": bool(result.solved and wall <= cap_s),
+        "wall_s": round(wall, 1),
+        "env_steps": steps,
+        "steps_per_s": round(steps / wall, 1),
+        "peak_rss_mb": round(memory.peak_bytes / 2**20),
+    }
+
+
+def _stop_at_cap(start: float, cap_s: float) -> None:
+    """Ends a run at the time cap the way Ctrl-C would (train() stops cleanly on it)."""
+    if time.perf_counter() - start > cap_s:
+        raise KeyboardInterrupt
+
+
+def print_table(records: list[dict]) -> None:
+    """Prints one row per run and one summary row per configuration."""
+    header = f"{'config':<12} {'seed':>4} {'solved':>6} {'wall_s':>7} {'env_steps':>9} "
+    header += f"{'steps/s':>8} {'rss_mb':>7}"
+    print(header)
+    for r in records:
+        print(
+            f"{r['config']:<12} {r['seed']:>4} {r['solved']!s:>6} {r['wall_s']:>7.1f} "
+            f"{r['env_steps']:>9} {r['steps_per_s']:>8.1f} {r['peak_rss_mb']:>7}"
+        )
+    print()
+    print(f"{'config':<12} {'solved':>6} {'median_wall_s':>13} {'max_wall_s':>10} {'steps/s':>8}")
+    for name in dict.fromkeys(r["config"] for r in records):
+        runs = [r for r in records if r["config"] == name]
+        print(
+            f"{name:<12} {sum(r['solved'] for r in runs):>3}/{len(runs):<2} "
+            f"{statistics.median(r['wall_s'] for r in runs):>13.1f} "
+            f"{max(r['wall_s'] for r in runs):>10.1f} "
+            f"{statistics.median(r['steps_per_s'] for r in runs):>8.1f}"
+        )
+
+
+def main() -> None:
+    """Runs the benchmark from the command line."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--configs", nargs="+", default=list(CONFIGURATIONS))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--eval-every", type=int, default=2_000, help="env steps")
+    parser.add_argument("--cap-s", type=float, default=240.0, help="time cap per run")
+    parser.add_argument("--max-steps", type=int, default=150_000, help="env-step cap per run")
+    parser.add_argument("--json", type=Path, help="write the records to this file")
+    args = parser.parse_args()
+    unknown = sorted(set(args.configs) - set(CONFIGURATIONS))
+    if unknown:
+        parser.error(f"unknown config(s) {unknown}; choose from {list(CONFIGURATIONS)}")
+
+    records = []
+    for name in args.configs:
+        for seed in args.seeds:
+            record = run_once(
+                name, seed, eval_every=args.eval_every, cap_s=args.cap_s, max_steps=args.max_steps
+            )
+            print(json.dumps(record), flush=True)
+            records.append(record)
+    print()
+    print_table(records)
+    if args.json:
+        args.json.write_text(json.dumps(records, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,211 @@
+"""Settings, config building, the training loop, checkpoints, and the learning test."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from course_utils.envs import dict_observation_space
+from course_utils.evaluation import module_q_values, stack_observations
+from course_utils.ray_session import ray_session
+from course_utils.training import (
+    FAST_BUDGET,
+    DQNSettings,
+    build_config,
+    default_settings,
+    fast_mode,
+    restore,
+    train,
+)
+
+
+def test_every_setting_has_a_docstring():
+    """Each hyperparameter explains itself (the notebooks print these next to the values)."""
+    import ast
+    import inspect
+
+    import course_utils.training as training
+
+    tree = ast.parse(inspect.getsource(training))
+    settings = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "DQNSettings")
+    documented = {
+        node.target.id
+        for node, following in zip(settings.body, settings.body[1:], strict=False)
+        if isinstance(node, ast.AnnAssign)
+        and isinstance(following, ast.Expr)
+        and isinstance(following.value, ast.Constant)
+    }
+    assert documented == {field.name for field in dataclasses.fields(DQNSettings)}
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "pattern"),
+    [
+        ("lr", 0.0, "lr must be > 0"),
+        ("train_batch_size", -1, "train_batch_size must be > 0"),
+        ("gamma", 1.5, r"gamma must be in \(0, 1\]"),
+        ("epsilon_end", 0.5, "epsilon_end <= epsilon_start"),
+        ("num_env_runners", -1, "num_env_runners must be >= 0"),
+    ],
+)
+def test_bad_settings_name_the_field(field, value, pattern):
+    """A wrong value is refused with the field's name and the rule it breaks."""
+    overrides = {field: value}
+    if field == "epsilon_end":
+        overrides["epsilon_start"] = 0.1
+    with pytest.raises(ValueError, match=pattern):
+        DQNSettings(**overrides)
+
+
+def test_unknown_override_lists_the_known_fields():
+    """A typo in an override is a TypeError that lists the real field names."""
+    with pytest.raises(TypeError, match=r"Unknown DQNSettings field.*'learning_rate'.*'lr'"):
+        default_settings(learning_rate=1e-3)
+
+
+def test_fast_mode_changes_budgets_only(monkeypatch):
+    """COURSE_FAST=1 shrinks the budget fields and nothing else; overrides still win."""
+    monkeypatch.setenv("COURSE_FAST", "1")
+    assert fast_mode()
+    fast = default_settings()
+    monkeypatch.setenv("COURSE_FAST", "0")
+    assert not fast_mode()
+    full = default_settings()
+    differing = {
+        f.name
+        for f in dataclasses.fields(DQNSettings)
+        if getattr(fast, f.name) != getattr(full, f.name)
+    }
+    assert differing == set(FAST_BUDGET)
+    assert fast.max_env_steps < full.max_env_steps
+    monkeypatch.setenv("COURSE_FAST", "1")
+    assert default_settings(max_env_steps=7_000).max_env_steps == 7_000
+
+
+def test_build_config_carries_the_settings():
+    """The DQNConfig holds the dataclass's values where RLlib reads them."""
+    settings = DQNSettings(lr=3e-4, train_batch_size=64, n_step=2, seed=5, prioritized_replay=True)
+    config = build_config(settings)
+    assert config.lr == 3e-4
+    assert config.train_batch_size_per_learner == 64
+    assert config.n_step == 2
+    assert config.seed == 5
+    assert config.replay_buffer_config["type"] == "PrioritizedEpisodeReplayBuffer"
+    assert config.epsilon == [(0, settings.epsilon_start), (settings.epsilon_decay_steps, 0.02)]
+    assert config.model_config["trunk_hiddens"] == list(settings.trunk_hiddens)
+
+
+def short_settings(**overrides) -> DQNSettings:
+    """A few seconds of training: enough iterations for history, evals and checkpoints."""
+    budget = {
+        "max_env_steps": 1_500,
+        "steps_per_iteration": 500,
+        "learning_starts": 200,
+        "eval_every_env_steps": 1_000,
+        "eval_episodes": 2,
+        "checkpoint_every_iterations": 2,
+    }
+    return DQNSettings(**(budget | overrides))
+
+
+@pytest.fixture(scope="module")
+def ray_for_module():
+    """One small Ray for this file's training runs."""
+    with ray_session():
+        yield
+
+
+@pytest.fixture(scope="module")
+def short_run(ray_for_module, tmp_path_factory):
+    """One short training run shared by the loop tests."""
+    out = tmp_path_factory.mktemp("run")
+    calls = []
+    result = train(short_settings(), out_dir=out, progress=False, on_iteration=calls.append)
+    yield result, out, calls
+    result.algo.stop()
+
+
+def test_history_has_a_row_per_iteration_with_the_metrics(short_run):
+    """The loop records env steps, time, training return, greedy evaluation and loss."""
+    result, _, calls = short_run
+    history = result.history
+    assert list(history["iteration"]) == list(range(1, len(history) + 1))
+    assert len(history) == len(calls) >= 3
+    assert history["env_steps"].is_monotonic_increasing
+    assert history["env_steps"].iloc[-1] >= 1_500
+    assert history["time_s"].is_monotonic_increasing
+    evaluated = history["eval_return_mean"].dropna()
+    assert len(evaluated) >= 2  # at 1000 steps and after the last iteration
+    assert all(1 <= value <= 500 for value in evaluated)
+    assert math.isnan(history["eval_return_mean"].iloc[0])  # 500 steps: not yet evaluated
+    assert np.isfinite(history["loss"].iloc[-1])
+    assert not result.interrupted
+    assert result.env_steps == history["env_steps"].iloc[-1]
+
+
+def test_checkpoint_restores_identical_actions_and_the_step_counter(short_run):
+    """Restoring the final checkpoint gives the same greedy actions, and training resumes
+    from the saved env-step count rather than from zero."""
+    result, out, _ = short_run
+    assert result.checkpoint == out / "checkpoint"
+    space = dict_observation_space()
+    space.seed(1)
+    observations = stack_observations([space.sample() for _ in range(500)])
+    observations = {key: np.clip(values, -3, 3) for key, values in observations.items()}
+    trained = module_q_values(result.algo.get_module(), observations, flatten=False)
+    restored = restore(result.checkpoint)
+    try:
+        again = module_q_values(restored.get_module(), observations, flatten=False)
+        np.testing.assert_allclose(again, trained, rtol=1e-6, atol=1e-6)
+        assert np.array_equal(again.argmax(-1), trained.argmax(-1))
+        resumed = train(
+            short_settings(max_env_steps=result.env_steps + 500), algo=restored, progress=False
+        )
+        assert len(resumed.history) == 1
+        assert resumed.history["env_steps"].iloc[0] >= result.env_steps + 500
+    finally:
+        restored.stop()
+
+
+def test_ctrl_c_keeps_history_and_writes_a_usable_checkpoint(ray_for_module, tmp_path):
+    """A KeyboardInterrupt after the first iteration ends the loop cleanly: one row of
+    history, interrupted=True, and a checkpoint that restores."""
+
+    def interrupt(history):
+        raise KeyboardInterrupt
+
+    result = train(short_settings(), out_dir=tmp_path, progress=False, on_iteration=interrupt)
+    try:
+        assert result.interrupted
+        assert len(result.history) == 1
+        assert (tmp_path / "checkpoint" / "rllib_checkpoint.json").is_file()
+    finally:
+        result.algo.stop()
+    restored = restore(tmp_path / "checkpoint")
+    restored.stop()
+
+
+def test_restore_of_a_wrong_folder_says_what_to_pass(tmp_path):
+    """Restoring from a folder without a checkpoint names the folder train() writes."""
+    with pytest.raises(FileNotFoundError, match="checkpoint"):
+        restore(tmp_path)
+
+
+@pytest.mark.learning
+def test_default_settings_solve_dict_cartpole(ray_for_module):
+    """The learning claim: the course defaults (full mode, seed 0) reach a greedy mean return
+    of at least 475 over 20 episodes within their env-step budget."""
+    settings = DQNSettings(seed=0)  # Full-mode budgets whatever COURSE_FAST says.
+    result = train(settings, progress=False)
+    try:
+        assert result.solved, (
+            f"not solved within {settings.max_env_steps} env steps; best greedy mean "
+            f"{result.best_eval_return:.1f}\n{result.history.to_string()}"
+        )
+        assert result.best_eval_return >= 475.0
+        assert result.env_steps <= settings.max_env_steps + settings.steps_per_iteration
+    finally:
+        result.algo.stop()
