@@ -19,6 +19,8 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import ast
+import contextlib
 import dataclasses
 import json
 import statistics
@@ -98,9 +100,11 @@ CONFIGURATIONS = {
     ),
     "rllib_tuned": Configuration(
         settings=lambda seed: DQNSettings(seed=seed, flatten=True),
-        build=lambda settings: rllib_tuned_config(settings.seed)
-        .reporting(min_sample_timesteps_per_iteration=settings.steps_per_iteration)
-        .build_algo(),
+        build=lambda settings: (
+            rllib_tuned_config(settings.seed)
+            .reporting(min_sample_timesteps_per_iteration=settings.steps_per_iteration)
+            .build_algo()
+        ),
     ),
 }
 
@@ -118,10 +122,9 @@ class PeakMemory:
         process = psutil.Process()
         total = process.memory_info().rss
         for child in process.children(recursive=True):
-            try:
+            # A worker may exit between being listed and being read.
+            with contextlib.suppress(psutil.Error):
                 total += child.memory_info().rss
-            except psutil.Error:
-                pass  # A worker that exited between listing and reading.
         return total
 
     def _run(self) -> None:
@@ -139,11 +142,20 @@ class PeakMemory:
         self.peak_bytes = max(self.peak_bytes, self._sample())
 
 
-def run_once(name: str, seed: int, *, eval_every: int, cap_s: float, max_steps: int) -> dict:
+def run_once(
+    name: str,
+    seed: int,
+    *,
+    eval_every: int,
+    cap_s: float,
+    max_steps: int,
+    overrides: dict | None = None,
+) -> dict:
     """One timed run; returns the benchmark record."""
     configuration = CONFIGURATIONS[name]
     settings = dataclasses.replace(
         configuration.settings(seed),
+        **(overrides or {}),
         eval_every_env_steps=eval_every,
         eval_episodes=EVAL_EPISODES,
         target_return=SOLVED_RETURN,
@@ -210,16 +222,32 @@ def main() -> None:
     parser.add_argument("--cap-s", type=float, default=240.0, help="time cap per run")
     parser.add_argument("--max-steps", type=int, default=150_000, help="env-step cap per run")
     parser.add_argument("--json", type=Path, help="write the records to this file")
+    parser.add_argument(
+        "--set",
+        nargs="+",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override DQNSettings fields, e.g. --set lr=3e-3 n_step=3 (for trying variants)",
+    )
     args = parser.parse_args()
     unknown = sorted(set(args.configs) - set(CONFIGURATIONS))
     if unknown:
         parser.error(f"unknown config(s) {unknown}; choose from {list(CONFIGURATIONS)}")
 
+    overrides = {}
+    for item in args.set:
+        field, _, value = item.partition("=")
+        overrides[field] = ast.literal_eval(value)
     records = []
     for name in args.configs:
         for seed in args.seeds:
             record = run_once(
-                name, seed, eval_every=args.eval_every, cap_s=args.cap_s, max_steps=args.max_steps
+                name,
+                seed,
+                eval_every=args.eval_every,
+                cap_s=args.cap_s,
+                max_steps=args.max_steps,
+                overrides=overrides,
             )
             print(json.dumps(record), flush=True)
             records.append(record)

@@ -9,11 +9,7 @@ import zipfile
 
 import numpy as np
 import pytest
-import torch
-from gymnasium import spaces
-from ray.rllib.algorithms.dqn.torch.default_dqn_torch_rl_module import DefaultDQNTorchRLModule
-from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
-from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from helpers import dqn_module, sampled_observations
 
 from course_utils.envs import dict_observation_space
 from course_utils.evaluation import (
@@ -21,11 +17,7 @@ from course_utils.evaluation import (
     load_policy,
     module_q_values,
     run_greedy_episodes,
-    stack_observations,
 )
-from course_utils.models import DictDQNCatalog
-
-DQN_MODEL_CONFIG = {"num_atoms": 1, "dueling": True, "double_q": True, "epsilon": 0.0}
 
 
 def balancing_policy(observations):
@@ -33,48 +25,6 @@ def balancing_policy(observations):
     pole = observations["pole"]
     cart = observations["cart"]
     return (pole[:, 0] + 0.5 * pole[:, 1] + 0.01 * cart[:, 0] + 0.1 * cart[:, 1] > 0).astype(int)
-
-
-def dqn_module(*, flatten: bool, seed: int = 0) -> DefaultDQNTorchRLModule:
-    """An untrained DQN module, dict or flattened, with random but seeded weights.
-
-    The weights are redrawn with a large spread so that greedy actions vary across
-    observations: RLlib's initialisation alone can make one action win everywhere, which
-    would let an action comparison pass trivially.
-    """
-    module = _build_dqn_module(flatten=flatten)
-    generator = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for parameter in module.parameters():
-            parameter.copy_(torch.randn(parameter.shape, generator=generator) * 0.5)
-    return module
-
-
-def _build_dqn_module(*, flatten: bool) -> DefaultDQNTorchRLModule:
-    """An untrained DQN module as RLlib builds it, dict (course catalog) or flattened."""
-    if flatten:
-        return RLModuleSpec(
-            module_class=DefaultDQNTorchRLModule,
-            observation_space=spaces.Box(-np.inf, np.inf, (4,), np.float32),
-            action_space=spaces.Discrete(2),
-            model_config=DQN_MODEL_CONFIG
-            | vars(DefaultModelConfig(fcnet_hiddens=[64, 64], fcnet_activation="relu")),
-        ).build()
-    return RLModuleSpec(
-        module_class=DefaultDQNTorchRLModule,
-        catalog_class=DictDQNCatalog,
-        observation_space=dict_observation_space(),
-        action_space=spaces.Discrete(2),
-        model_config=DQN_MODEL_CONFIG,
-    ).build()
-
-
-def sampled_observations(count: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """``count`` observations from the space, velocities kept in a realistic range."""
-    space = dict_observation_space()
-    space.seed(seed)
-    batch = stack_observations([space.sample() for _ in range(count)])
-    return {key: np.clip(values, -5.0, 5.0) for key, values in batch.items()}
 
 
 def test_balancing_controller_solves_and_random_start_states_repeat():

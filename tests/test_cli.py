@@ -1,0 +1,137 @@
+"""The command line: train writes its five artifacts, evaluate agrees, doctor passes, errors."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import imageio.v3 as iio
+import pandas as pd
+import pytest
+from helpers import dqn_module
+
+from course_utils.__main__ import main
+from course_utils.envs import dict_observation_space
+from course_utils.evaluation import export_policy, load_policy
+
+MEAN_RETURN = re.compile(r"mean return ([0-9.]+)")
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    """Runs ``python -m course_utils ARGS`` in a fresh interpreter, as a learner would."""
+    return subprocess.run(
+        [sys.executable, "-m", "course_utils", *args], capture_output=True, text=True, timeout=600
+    )
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    """One fast-mode ``train`` run (budgets of seconds) shared by the tests below."""
+    out = tmp_path_factory.mktemp("cli") / "run"
+    completed = run_cli("train", "--out", str(out), "--fast", "--quiet", "--seed", "1")
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    return out, completed.stdout
+
+
+def test_train_writes_the_five_artifacts(trained_run):
+    """checkpoint/, policy.pt, history.csv, learning_curve.png and agent.gif all exist and
+    are what they claim to be."""
+    out, stdout = trained_run
+    assert (out / "checkpoint" / "rllib_checkpoint.json").is_file()
+    load_policy(out / "policy.pt")
+    history = pd.read_csv(out / "history.csv")
+    assert {"iteration", "env_steps", "episode_return_mean", "eval_return_mean"} <= set(history)
+    assert history["env_steps"].iloc[-1] >= 1_500  # the fast-mode budget
+    assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    gif = iio.imread(out / "agent.gif", index=None)
+    assert gif.ndim == 4 and gif.shape[-1] in (3, 4) and len(gif) >= 2
+    assert "Greedy evaluation over 20 episodes" in stdout
+
+
+def test_evaluate_agrees_with_train_final_evaluation(trained_run):
+    """``evaluate`` on train's policy.pt, same seed and 20 episodes, prints the same mean."""
+    out, train_stdout = trained_run
+    completed = run_cli("evaluate", "--policy", str(out / "policy.pt"))
+    assert completed.returncode == 0, completed.stderr
+    assert MEAN_RETURN.search(completed.stdout).group(1) == MEAN_RETURN.search(train_stdout).group(
+        1
+    )
+
+
+def test_evaluate_does_not_import_ray(tmp_path):
+    """The evaluate command runs on torch alone: Ray is never imported."""
+    path = export_policy(
+        dqn_module(flatten=False),
+        tmp_path / "policy.pt",
+        flatten=False,
+        observation_space=dict_observation_space(),
+    )
+    code = (
+        "import sys; sys.modules['ray'] = None; from course_utils.__main__ import main; "
+        f"sys.exit(main(['evaluate', '--policy', {str(path)!r}, '--episodes', '3']))"
+    )
+    completed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert completed.returncode == 0, completed.stderr
+    assert 1 <= float(MEAN_RETURN.search(completed.stdout).group(1)) <= 500
+
+
+def test_missing_policy_is_a_clear_error(tmp_path, capsys):
+    """A missing policy file exits with status 2 and says how to make one."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", "--policy", str(tmp_path / "none.pt")])
+    assert exit_info.value.code == 2
+    assert "No policy file" in capsys.readouterr().err
+
+
+def test_corrupt_policy_is_a_clear_error(tmp_path, capsys):
+    """A file that is not a policy exits with status 2 and names the problem."""
+    bad = tmp_path / "policy.pt"
+    bad.write_text("definitely not a torch.export archive")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", "--policy", str(bad)])
+    assert exit_info.value.code == 2
+    assert "not a policy file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["evaluate", "--policy", "p.pt", "--episodes", "-1"], "must be >= 1"),
+        (["evaluate", "--policy", "p.pt", "--episodes", "0"], "must be >= 1"),
+        (["train", "--out", "x", "--seed", "-3"], "must be >= 0"),
+        (["train"], "--out"),
+        (["fly"], "invalid choice"),
+    ],
+)
+def test_bad_arguments_are_refused_by_the_parser(args, message, capsys):
+    """Negative counts, missing options and unknown commands exit 2 with a usage line."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(args)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_doctor_passes_on_this_machine():
+    """The doctor's table shows every check passing and exits 0."""
+    completed = run_cli("doctor")
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    assert "5/5 checks passed" in completed.stdout
+    for check in ("Python", "Pinned versions", "Ray start/stop", "Dict model forward", "Rendering"):
+        assert re.search(rf"^{re.escape(check)}\s+PASS", completed.stdout, re.MULTILINE), check
+
+
+def test_doctor_reports_a_failing_check(monkeypatch, capsys):
+    """A failing check is listed as FAIL with its reason, the others still run, exit 1."""
+    from course_utils import doctor
+
+    def broken() -> str:
+        raise AssertionError("pygame is missing; reinstall with make clean lab")
+
+    monkeypatch.setitem(doctor.CHECKS, "Rendering", broken)
+    monkeypatch.setitem(doctor.CHECKS, "Ray start/stop", lambda: "skipped in this test")
+    assert main(["doctor"]) == 1
+    output = capsys.readouterr().out
+    assert re.search(r"^Rendering\s+FAIL.*pygame is missing", output, re.MULTILINE)
+    assert re.search(r"^Python\s+PASS", output, re.MULTILINE)
+    assert "4/5 checks passed; failed: Rendering" in output
