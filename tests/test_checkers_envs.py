@@ -1,0 +1,283 @@
+"""Tests of the notebook-02 checkers: the dict space, the env class, its registration."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+
+from course_utils.checkers.envs import (
+    check_dict_env,
+    check_observation_space,
+    check_registration,
+)
+from course_utils.envs import ENV_ID, CartPoleWithDict, dict_observation_space, to_dict_observation
+
+ANGLE = 2 * 12 * 2 * math.pi / 360
+INF = np.inf
+
+
+def box(low, high, dtype=np.float32):
+    return spaces.Box(np.array(low, dtype=dtype), np.array(high, dtype=dtype), dtype=dtype)
+
+
+def dict_space(cart_high=(4.8, INF), pole_high=(ANGLE, INF), dtype=np.float32, **extra):
+    cart = box([-h for h in cart_high], cart_high, dtype)
+    pole = box([-h for h in pole_high], pole_high, dtype)
+    return spaces.Dict({"cart": cart, "pole": pole, **extra})
+
+
+# --- check_observation_space -------------------------------------------------------------
+
+
+def test_right_space_passes(capsys):
+    space = dict_observation_space()
+    assert check_observation_space(space) is space
+    assert capsys.readouterr().out.startswith("Exercise 2.1: correct.")
+
+
+def test_typed_bounds_are_accepted():
+    space = dict_space(pole_high=(0.418, INF))
+    assert check_observation_space(space) is space
+
+
+@pytest.mark.parametrize(
+    ("space", "message"),
+    [
+        (spaces.Box(-INF, INF, (4,), np.float32), "This is a Box of shape (4,)"),
+        ({"cart": box([-4.8, -INF], [4.8, INF])}, "This is a plain Python dict"),
+        ("Dict", "Expected a gymnasium.spaces.Dict"),
+        (spaces.Dict({"cart": box([-4.8, -INF], [4.8, INF])}), "missing ['pole']"),
+        (dict_space(extra=spaces.Discrete(2)), "unexpected ['extra']"),
+        (
+            spaces.Dict({"cart": spaces.Discrete(2), "pole": box([-ANGLE, -INF], [ANGLE, INF])}),
+            "space['cart'] is Discrete",
+        ),
+        (
+            spaces.Dict(
+                {"cart": box([-4.8] * 3, [4.8] * 3), "pole": box([-ANGLE, -INF], [ANGLE, INF])}
+            ),
+            "space['cart'] has shape (3,)",
+        ),
+        (dict_space(dtype=np.float64), "space['cart'] has dtype float64"),
+        (dict_space(cart_high=(2.4, INF)), "is 2.4, where the episode *ends*"),
+        (dict_space(pole_high=(ANGLE / 2, INF)), "The angle bound of 'pole' is 0.20944"),
+        (dict_space(pole_high=(24.0, INF)), "that is degrees"),
+        (dict_space(cart_high=(10.0, INF)), "CartPole's is 4.8"),
+        (dict_space(cart_high=(4.8, 10.0)), "The velocity bound of 'cart' is 10"),
+        (dict_space(pole_high=(ANGLE, 5.0)), "The velocity bound of 'pole' is 5"),
+    ],
+)
+def test_space_mistakes_get_their_own_hint(capsys, space, message):
+    assert check_observation_space(space) == dict_observation_space()
+    out = capsys.readouterr().out
+    assert out.startswith("Exercise 2.1: not quite.")
+    assert message in out, out
+
+
+def test_asymmetric_bounds_are_caught(capsys):
+    space = spaces.Dict(
+        {"cart": box([0.0, -INF], [4.8, INF]), "pole": box([-ANGLE, -INF], [ANGLE, INF])}
+    )
+    check_observation_space(space)
+    assert "is not symmetric" in capsys.readouterr().out
+
+
+def test_space_none_falls_back(capsys):
+    assert check_observation_space(None) == dict_observation_space()
+    assert "not done yet" in capsys.readouterr().out
+
+
+# --- check_dict_env -----------------------------------------------------------------------
+
+
+class GoodEnv(CartPoleEnv):
+    def __init__(self, render_mode=None):
+        super().__init__(render_mode=render_mode)
+        self.observation_space = dict_observation_space()
+
+    def reset(self, *, seed=None, options=None):
+        state, info = super().reset(seed=seed, options=options)
+        return to_dict_observation(state), info
+
+    def step(self, action):
+        state, reward, terminated, truncated, info = super().step(action)
+        return to_dict_observation(state), reward, terminated, truncated, info
+
+
+class FlatSpace(GoodEnv):
+    def __init__(self, render_mode=None):
+        super().__init__(render_mode)
+        self.observation_space = CartPoleEnv().observation_space
+
+
+class FlatReset(GoodEnv):
+    def reset(self, *, seed=None, options=None):
+        return CartPoleEnv.reset(self, seed=seed, options=options)
+
+
+class NoInfo(GoodEnv):
+    def reset(self, *, seed=None, options=None):
+        return super().reset(seed=seed, options=options)[0]
+
+
+class Swapped(GoodEnv):
+    def reset(self, *, seed=None, options=None):
+        obs, info = super().reset(seed=seed, options=options)
+        return {"cart": obs["pole"], "pole": obs["cart"]}, info
+
+
+class Float64(GoodEnv):
+    def step(self, action):
+        obs, *rest = super().step(action)
+        return {key: value.astype(np.float64) for key, value in obs.items()}, *rest
+
+
+class WrongKeys(GoodEnv):
+    def reset(self, *, seed=None, options=None):
+        obs, info = super().reset(seed=seed, options=options)
+        return {"position": obs["cart"], "angle": obs["pole"]}, info
+
+
+class IgnoresSeed(GoodEnv):
+    def reset(self, *, seed=None, options=None):
+        del seed  # the mistake: every episode starts from seed 0
+        return super().reset(seed=0, options=options)
+
+
+class OldGymStep(GoodEnv):
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, reward, terminated or truncated, info
+
+
+class OwnPhysics(GoodEnv):
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        obs["cart"] = obs["cart"] * 0.5
+        return obs, reward, terminated, truncated, info
+
+
+class WrongReward(GoodEnv):
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, 2 * reward, terminated, truncated, info
+
+
+class NeverEnds(GoodEnv):
+    def step(self, action):
+        obs, reward, _, truncated, info = super().step(action)
+        return obs, reward, False, truncated, info
+
+
+class NeedsArgument(GoodEnv):
+    def __init__(self, size):
+        super().__init__()
+
+
+class Raises(GoodEnv):
+    def step(self, action):
+        raise KeyError("oops")
+
+
+def test_right_env_class_passes(capsys):
+    assert check_dict_env(GoodEnv) is GoodEnv
+    assert check_dict_env(CartPoleWithDict) is CartPoleWithDict
+    out = capsys.readouterr().out
+    assert "Exercise 2.2: correct. GoodEnv returns dict observations" in out
+
+
+@pytest.mark.parametrize(
+    ("env_class", "message"),
+    [
+        (GoodEnv(), "You passed an environment *instance*"),
+        (dict, "Expected a class derived from gymnasium.Env"),
+        (NeedsArgument, "NeedsArgument() raised TypeError"),
+        (FlatSpace, "env.observation_space: this is a Box of shape (4,)"),
+        (FlatReset, "reset() returned an array of shape (4,), not a dict"),
+        (NoInfo, "Gymnasium's reset returns a pair (observation, info)"),
+        (WrongKeys, "observation has the keys ['angle', 'position']"),
+        (Swapped, "reset(seed=0): 'cart' and 'pole' are swapped"),
+        (Float64, "has dtype float64, so the float32 space does not contain it"),
+        (IgnoresSeed, "reset probably ignores its seed"),
+        (OldGymStep, "four values is the old Gym API"),
+        (OwnPhysics, "but CartPole's dynamics give"),
+        (WrongReward, "reward 2.0, CartPole gives 1.0"),
+        (NeverEnds, "terminated=False, truncated=False, but CartPole gives terminated=True"),
+        (Raises, "raised KeyError"),
+    ],
+)
+def test_env_mistakes_get_their_own_hint(capsys, env_class, message):
+    assert check_dict_env(env_class) is CartPoleWithDict
+    out = capsys.readouterr().out
+    assert out.startswith("Exercise 2.2: not quite.")
+    assert message in out, out
+
+
+def test_env_none_falls_back(capsys):
+    assert check_dict_env(None) is CartPoleWithDict
+    assert "not done yet" in capsys.readouterr().out
+
+
+# --- check_registration -------------------------------------------------------------------
+
+
+@pytest.fixture
+def registered():
+    ids = []
+
+    def register(env_id, **kwargs):
+        gym.register(id=env_id, **kwargs)
+        ids.append(env_id)
+        return env_id
+
+    yield register
+    for env_id in ids:
+        gym.registry.pop(env_id, None)
+
+
+def test_right_registration_passes(capsys, registered):
+    env_id = registered("TestDictCartPole-v0", entry_point=GoodEnv, max_episode_steps=500)
+    assert check_registration(env_id) == env_id
+    assert "Exercise 2.3: correct. 'TestDictCartPole-v0' makes a dict CartPole" in (
+        capsys.readouterr().out
+    )
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"entry_point": GoodEnv}, "has no step limit"),
+        ({"entry_point": GoodEnv, "max_episode_steps": 200}, "stops after 200 steps"),
+        ({"entry_point": CartPoleEnv, "max_episode_steps": 500}, "returned an array of shape"),
+        ({"entry_point": "no_such_module:Env", "max_episode_steps": 500}, "raised"),
+    ],
+)
+def test_registration_mistakes_get_their_own_hint(capsys, registered, kwargs, message):
+    env_id = registered("TestDictCartPoleBad-v0", **kwargs)
+    assert check_registration(env_id) == ENV_ID
+    out = capsys.readouterr().out
+    assert out.startswith("Exercise 2.3: not quite.")
+    assert message in out, out
+
+
+@pytest.mark.parametrize(
+    ("answer", "message"),
+    [
+        (GoodEnv, "Expected the id you registered"),
+        (ENV_ID, "is the course's own registration"),
+        ("NotRegistered-v0", "'NotRegistered-v0' is not registered"),
+    ],
+)
+def test_registration_answers_that_are_not_a_new_id(capsys, answer, message):
+    assert check_registration(answer) == ENV_ID
+    assert message in capsys.readouterr().out
+
+
+def test_registration_none_falls_back(capsys):
+    assert check_registration(None) == ENV_ID
+    assert "not done yet" in capsys.readouterr().out
