@@ -29,6 +29,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import psutil
 from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.dqn import DQNConfig
@@ -37,7 +38,7 @@ from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 from course_utils.envs import ENV_ID, register_with_rllib
 from course_utils.models import flatten_observations_connector
 from course_utils.ray_session import ray_session
-from course_utils.training import DQNSettings, build_config, train
+from course_utils.training import DQNSettings, build_algo, train
 
 SOLVED_RETURN = 475.0
 EVAL_EPISODES = 20
@@ -81,6 +82,17 @@ def rllib_tuned_config(seed: int) -> DQNConfig:
     )
 
 
+def build_rllib_tuned(settings: DQNSettings) -> Algorithm:
+    """Builds RLlib's tuned config, reporting and seeding like the course's (fair timing)."""
+    algo = (
+        rllib_tuned_config(settings.seed)
+        .reporting(min_sample_timesteps_per_iteration=settings.steps_per_iteration)
+        .build_algo()
+    )
+    algo.local_replay_buffer.rng = np.random.default_rng(settings.seed)
+    return algo
+
+
 @dataclasses.dataclass
 class Configuration:
     """A benchmarked configuration: loop settings and how to build its algorithm."""
@@ -92,11 +104,11 @@ class Configuration:
 CONFIGURATIONS = {
     "dict": Configuration(
         settings=lambda seed: DQNSettings(seed=seed),
-        build=lambda settings: build_config(settings).build_algo(),
+        build=build_algo,
     ),
     "flat": Configuration(
         settings=lambda seed: DQNSettings(seed=seed, flatten=True),
-        build=lambda settings: build_config(settings).build_algo(),
+        build=build_algo,
     ),
     "rllib_tuned": Configuration(
         settings=lambda seed: DQNSettings(seed=seed, flatten=True),

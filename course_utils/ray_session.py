@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -16,6 +17,45 @@ DEFAULT_OBJECT_STORE_BYTES = 200 * 1024**2
 """200 MiB of shared memory: plenty for CartPole batches, small enough for any laptop."""
 
 
+NOTICES_RLLIB_ALWAYS_PRINTS = {
+    "ray.rllib.algorithms.algorithm_config": "on the new API stack!",
+    "ray._common.deprecation": "RLModule(config=[RLModuleConfig object])",
+    "ray.tune.utils.util": "Install gputil",
+}
+"""Logger name -> a message RLlib 2.61 prints on every run whatever the user's code does
+(the first is a welcome note, the second comes from RLlib's own ``RLModule.__init__``, the
+third is about GPU monitoring on CPU-only machines). :func:`quiet_rllib_notices` drops exactly
+these; every other warning still shows."""
+
+
+class _DropMessage(logging.Filter):
+    """Drops log records whose message contains one fixed text."""
+
+    def __init__(self, text: str) -> None:
+        super().__init__()
+        self.text = text
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return self.text not in record.getMessage()
+
+
+def quiet_rllib_notices() -> None:
+    """Silences the notices in :data:`NOTICES_RLLIB_ALWAYS_PRINTS`; safe to call repeatedly.
+
+    Also drops Gymnasium's warning that RLlib re-registers its internal env id when an
+    algorithm is restored in a process that built one before.
+    """
+    for name, text in NOTICES_RLLIB_ALWAYS_PRINTS.items():
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, _DropMessage) and f.text == text for f in logger.filters):
+            logger.addFilter(_DropMessage(text))
+    warnings.filterwarnings(
+        "ignore",
+        message=r".*Overriding environment rllib-single-agent-env-v0",
+        category=UserWarning,
+    )
+
+
 @contextmanager
 def ray_session(
     num_cpus: int = DEFAULT_NUM_CPUS,
@@ -23,6 +63,9 @@ def ray_session(
     address: str | None = None,
 ) -> Iterator[dict]:
     """Starts (or joins) Ray for the ``with`` block and shuts it down afterwards, even on error.
+
+    It also silences the few notices RLlib prints on every run (:func:`quiet_rllib_notices`),
+    so that notebook outputs show what matters.
 
     Without an address, a local Ray starts with ``num_cpus`` cores, no dashboard, a bounded
     object store and warnings-only logging. With ``address`` (or the ``RAY_ADDRESS``
@@ -54,6 +97,7 @@ def ray_session(
             "Ray is already running in this process. Call ray.shutdown() first, or run your "
             "code inside the session that is already open."
         )
+    quiet_rllib_notices()
     address = address or os.environ.get("RAY_ADDRESS") or None
     if address == "local":  # Ray's own word for "start a new local instance".
         address = None

@@ -14,14 +14,19 @@ Example:
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import inspect
+import itertools
 import math
 import os
+import textwrap
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 import torch
 from ray.rllib.algorithms.algorithm import Algorithm
@@ -162,6 +167,34 @@ class DQNSettings:
             )
 
 
+def setting_docs() -> dict[str, str]:
+    """The docstring of each :class:`DQNSettings` field, read from the source.
+
+    Python keeps no runtime record of the string under a dataclass field, so this parses the
+    class's source (the same text a reader sees), which keeps the explanations in one place.
+    """
+    tree = ast.parse(textwrap.dedent(inspect.getsource(DQNSettings)))
+    body = tree.body[0].body
+    return {
+        node.target.id: " ".join(following.value.value.split())
+        for node, following in itertools.pairwise(body)
+        if isinstance(node, ast.AnnAssign)
+        and isinstance(following, ast.Expr)
+        and isinstance(following.value, ast.Constant)
+    }
+
+
+def settings_table(settings: DQNSettings) -> pd.DataFrame:
+    """Each setting's value next to the reason for it, one row per field (for notebooks)."""
+    docs = setting_docs()
+    return pd.DataFrame(
+        [
+            {"setting": field.name, "value": getattr(settings, field.name), "why": docs[field.name]}
+            for field in dataclasses.fields(settings)
+        ]
+    ).set_index("setting")
+
+
 FAST_BUDGET = {
     "max_env_steps": 1_500,
     "steps_per_iteration": 500,
@@ -233,6 +266,19 @@ def build_config(settings: DQNSettings) -> DQNConfig:
         trunk_hiddens=settings.trunk_hiddens,
         head_hiddens=settings.head_hiddens,
     )
+
+
+def build_algo(settings: DQNSettings) -> Algorithm:
+    """Builds the DQN algorithm for ``settings``, seeded all the way down.
+
+    ``config.debugging(seed=...)`` seeds the networks and the environments, but RLlib 2.61's
+    episode replay buffers draw from an unseeded generator of their own; seeding it too makes
+    two runs with the same settings sample the same transitions, hence learn the same way.
+    Needs a running Ray.
+    """
+    algo = build_config(settings).build_algo()
+    algo.local_replay_buffer.rng = np.random.default_rng(settings.seed)
+    return algo
 
 
 @dataclasses.dataclass
@@ -308,7 +354,7 @@ def train(
     """
     settings = settings or default_settings()
     torch.set_num_threads(settings.torch_threads)
-    algo = algo or build_config(settings).build_algo()
+    algo = algo or build_algo(settings)
     checkpoint_dir = Path(out_dir) / "checkpoint" if out_dir is not None else None
     rows: list[dict[str, float]] = []
     solved = interrupted = False

@@ -284,3 +284,22 @@ def test_address_argument_wins_over_ray_address(
         assert resources["CPU"] == 1.0
     assert not ray.is_initialized()
     _assert_cluster_alive(external_cluster)
+
+
+def test_rllib_notices_are_dropped_but_other_warnings_stay(caplog):
+    """quiet_rllib_notices drops exactly RLlib's fixed notices; a different warning from the
+    same logger still reaches the log."""
+    import logging
+
+    from course_utils.ray_session import NOTICES_RLLIB_ALWAYS_PRINTS, quiet_rllib_notices
+
+    quiet_rllib_notices()
+    quiet_rllib_notices()  # idempotent: one filter per logger
+    with caplog.at_level(logging.WARNING):
+        for name, text in NOTICES_RLLIB_ALWAYS_PRINTS.items():
+            logger = logging.getLogger(name)
+            assert len(logger.filters) == 1
+            logger.warning(f"prefix {text} suffix")
+            logger.warning("a real problem")
+    messages = [record.getMessage() for record in caplog.records]
+    assert messages == ["a real problem"] * len(NOTICES_RLLIB_ALWAYS_PRINTS)

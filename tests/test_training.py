@@ -18,27 +18,20 @@ from course_utils.training import (
     default_settings,
     fast_mode,
     restore,
+    setting_docs,
+    settings_table,
     train,
 )
 
 
 def test_every_setting_has_a_docstring():
-    """Each hyperparameter explains itself (the notebooks print these next to the values)."""
-    import ast
-    import inspect
-
-    import course_utils.training as training
-
-    tree = ast.parse(inspect.getsource(training))
-    settings = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "DQNSettings")
-    documented = {
-        node.target.id
-        for node, following in zip(settings.body, settings.body[1:], strict=False)
-        if isinstance(node, ast.AnnAssign)
-        and isinstance(following, ast.Expr)
-        and isinstance(following.value, ast.Constant)
-    }
-    assert documented == {field.name for field in dataclasses.fields(DQNSettings)}
+    """Each hyperparameter explains itself; the table notebooks show pairs value and reason."""
+    docs = setting_docs()
+    assert set(docs) == {field.name for field in dataclasses.fields(DQNSettings)}
+    assert docs["gamma"].startswith("Discount")
+    table = settings_table(DQNSettings(lr=5e-4))
+    assert table.loc["lr", "value"] == 5e-4
+    assert table.loc["lr", "why"] == docs["lr"]
 
 
 @pytest.mark.parametrize(
@@ -168,6 +161,21 @@ def test_checkpoint_restores_identical_actions_and_the_step_counter(short_run):
         assert resumed.history["env_steps"].iloc[0] >= result.env_steps + 500
     finally:
         restored.stop()
+
+
+def test_same_seed_gives_the_same_run(ray_for_module):
+    """Two runs with the same settings learn identically (replay sampling is seeded too);
+    another seed differs."""
+
+    def losses(seed: int) -> list[float]:
+        result = train(short_settings(max_env_steps=1_000, seed=seed), progress=False)
+        result.algo.stop()
+        return list(result.history["loss"])
+
+    first = losses(seed=3)
+    assert np.isfinite(first[-1])
+    assert losses(seed=3) == first
+    assert losses(seed=4) != first
 
 
 def test_ctrl_c_keeps_history_and_writes_a_usable_checkpoint(ray_for_module, tmp_path):
