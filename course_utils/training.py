@@ -398,12 +398,26 @@ def train(
         bar.close()
     if checkpoint_dir is not None:
         checkpoint = Path(algo.save_to_path(checkpoint_dir))
-    return TrainingResult(
+    result = TrainingResult(
         history=pd.DataFrame(rows, columns=list(iteration_row({}, 0, 0.0))),
         checkpoint=checkpoint,
         solved=solved,
         interrupted=interrupted,
         algo=algo,
+    )
+    if progress:
+        # One plain line that stays readable where the live bar does not (a stored notebook).
+        print(summary_line(result))
+    return result
+
+
+def summary_line(result: TrainingResult) -> str:
+    """One line on how a run ended, e.g. ``DQN solved: ... env steps, ... s, greedy mean ...``."""
+    ending = "interrupted" if result.interrupted else "solved" if result.solved else "stopped"
+    seconds = result.history["time_s"].iloc[-1] if len(result.history) else 0.0
+    return (
+        f"DQN {ending} after {result.env_steps:,} env steps and {seconds:.0f} s; "
+        f"best greedy mean return {result.best_eval_return:.1f}"
     )
 
 

@@ -20,6 +20,7 @@ from course_utils.training import (
     restore,
     setting_docs,
     settings_table,
+    summary_line,
     train,
 )
 
@@ -137,6 +138,15 @@ def test_history_has_a_row_per_iteration_with_the_metrics(short_run):
     assert np.isfinite(history["loss"].iloc[-1])
     assert not result.interrupted
     assert result.env_steps == history["env_steps"].iloc[-1]
+
+
+def test_summary_line_says_how_the_run_ended(short_run):
+    """The final line names the ending, the env steps and the best greedy return."""
+    result, _, _ = short_run
+    line = summary_line(result)
+    assert line.startswith("DQN solved after" if result.solved else "DQN stopped after")
+    assert f"{result.env_steps:,} env steps" in line
+    assert f"{result.best_eval_return:.1f}" in line
 
 
 def test_checkpoint_restores_identical_actions_and_the_step_counter(short_run):
