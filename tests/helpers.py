@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 from gymnasium import spaces
@@ -10,7 +12,7 @@ from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from course_utils.envs import dict_observation_space
-from course_utils.evaluation import stack_observations
+from course_utils.evaluation import export_policy, stack_observations
 from course_utils.models import DictDQNCatalog
 
 DQN_MODEL_CONFIG = {"num_atoms": 1, "dueling": True, "double_q": True, "epsilon": 0.0}
@@ -60,3 +62,13 @@ def sampled_observations(count: int, seed: int = 0) -> dict[str, np.ndarray]:
     space.seed(seed)
     batch = stack_observations([space.sample() for _ in range(count)])
     return {key: np.clip(values, -5.0, 5.0) for key, values in batch.items()}
+
+
+def exported_policy_file(folder: Path, *, flatten: bool = False) -> Path:
+    """``folder/policy.pt`` exported from an untrained, randomised :func:`dqn_module`."""
+    return export_policy(
+        dqn_module(flatten=flatten),
+        folder / "policy.pt",
+        flatten=flatten,
+        observation_space=dict_observation_space(),
+    )

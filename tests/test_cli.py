@@ -9,11 +9,10 @@ import sys
 import imageio.v3 as iio
 import pandas as pd
 import pytest
-from helpers import dqn_module
+from helpers import exported_policy_file
 
 from course_utils.__main__ import main
-from course_utils.envs import dict_observation_space
-from course_utils.evaluation import export_policy, load_policy
+from course_utils.evaluation import load_policy
 
 MEAN_RETURN = re.compile(r"mean return ([0-9.]+)")
 
@@ -61,12 +60,7 @@ def test_evaluate_agrees_with_train_final_evaluation(trained_run):
 
 def test_evaluate_does_not_import_ray(tmp_path):
     """The evaluate command runs on torch alone: Ray is never imported."""
-    path = export_policy(
-        dqn_module(flatten=False),
-        tmp_path / "policy.pt",
-        flatten=False,
-        observation_space=dict_observation_space(),
-    )
+    path = exported_policy_file(tmp_path)
     code = (
         "import sys; sys.modules['ray'] = None; from course_utils.__main__ import main; "
         f"sys.exit(main(['evaluate', '--policy', {str(path)!r}, '--episodes', '3']))"

@@ -9,7 +9,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from helpers import dqn_module, sampled_observations
+from helpers import dqn_module, exported_policy_file, sampled_observations
 
 from course_utils.envs import dict_observation_space
 from course_utils.evaluation import (
@@ -67,12 +67,7 @@ def test_exported_policy_acts_like_the_rllib_module(tmp_path, flatten):
 
 def test_policy_file_loads_and_acts_without_ray(tmp_path):
     """A fresh interpreter in which importing Ray fails still loads and runs the policy."""
-    path = export_policy(
-        dqn_module(flatten=False),
-        tmp_path / "policy.pt",
-        flatten=False,
-        observation_space=dict_observation_space(),
-    )
+    path = exported_policy_file(tmp_path)
     script = textwrap.dedent(
         f"""
         import sys
@@ -111,12 +106,7 @@ def test_corrupt_policy_file_is_a_clear_value_error(tmp_path):
 
 def test_truncated_policy_file_is_refused(tmp_path):
     """A policy file cut short (an interrupted copy) gives a ValueError, not a torch crash."""
-    path = export_policy(
-        dqn_module(flatten=False),
-        tmp_path / "policy.pt",
-        flatten=False,
-        observation_space=dict_observation_space(),
-    )
+    path = exported_policy_file(tmp_path)
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(ValueError):
@@ -125,11 +115,6 @@ def test_truncated_policy_file_is_refused(tmp_path):
 
 def test_policy_names_missing_observation_keys(tmp_path):
     """Calling the policy without a key it was trained on names that key."""
-    path = export_policy(
-        dqn_module(flatten=False),
-        tmp_path / "policy.pt",
-        flatten=False,
-        observation_space=dict_observation_space(),
-    )
+    path = exported_policy_file(tmp_path)
     with pytest.raises(KeyError, match="pole"):
         load_policy(path)({"cart": np.zeros((1, 2))})
