@@ -94,8 +94,10 @@ class DQNSettings:
     # --- Replay and exploration ----------------------------------------------------------
     replay_capacity: int = 50_000
     """Transitions kept for replay: all of a typical run, so nothing useful is forgotten."""
-    prioritized_replay: bool = False
-    """Uniform replay: prioritised sampling costs ~30% of each iteration here for no gain."""
+    prioritized_replay: bool = True
+    """Replay surprising transitions more often. In RLlib 2.61 the prioritised buffer is also
+    the cheaper one per sampled transition (~150 vs ~300 us with dict observations), and
+    replay sampling is the biggest cost of an iteration."""
     learning_starts: int = 1_000
     """Env steps of random play collected before the first update."""
     epsilon_start: float = 1.0
