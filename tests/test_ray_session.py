@@ -115,6 +115,17 @@ def _kill(processes: set[psutil.Process]) -> None:
                 process.kill()
 
 
+def _assert_ray_stopped(started: set[psutil.Process], names: set[str], *, after: str) -> None:
+    """Ray is shut down, its core processes had started, and none of them is left running."""
+    assert not ray.is_initialized()
+    assert names >= RAY_CORE_PROCESSES, f"expected raylet and gcs_server among {names}"
+    try:
+        survivors = _survivors(started)
+        assert not survivors, f"Ray processes left after {after}: {survivors}"
+    finally:
+        _kill(started)
+
+
 def test_local_session_has_asked_size_and_stops_cleanly(init_calls: InitCalls) -> None:
     """num_cpus=1 gives a 1-CPU Ray with no dashboard and a bounded store; all of it stops."""
     before = _descendants()
@@ -126,13 +137,7 @@ def test_local_session_has_asked_size_and_stops_cleanly(init_calls: InitCalls) -
         assert ray.cluster_resources()["CPU"] == 1.0
         assert resources["object_store_memory"] == DEFAULT_OBJECT_STORE_BYTES
         assert ray.get(ray.remote(lambda: 6 * 7).remote()) == 42, "the session runs tasks"
-    assert not ray.is_initialized()
-    assert names >= RAY_CORE_PROCESSES, f"expected raylet and gcs_server among {names}"
-    try:
-        survivors = _survivors(started)
-        assert not survivors, f"Ray processes left after the block: {survivors}"
-    finally:
-        _kill(started)
+    _assert_ray_stopped(started, names, after="the block")
     [kwargs] = init_calls.kwargs
     assert kwargs["num_cpus"] == 1
     assert kwargs["include_dashboard"] is False
@@ -160,13 +165,7 @@ def test_exception_in_block_propagates_and_ray_stops(init_calls: InitCalls) -> N
             pytest.fail("a second session opened while Ray was running")
         assert ray.is_initialized(), "the refused second session must leave the first running"
         raise LessonError("learner's bug")
-    assert not ray.is_initialized()
-    assert names >= RAY_CORE_PROCESSES, f"expected raylet and gcs_server among {names}"
-    try:
-        survivors = _survivors(started)
-        assert not survivors, f"Ray processes left after the error: {survivors}"
-    finally:
-        _kill(started)
+    _assert_ray_stopped(started, names, after="the error")
     assert len(init_calls.kwargs) == 1, "the refused session must not call ray.init"
 
 
