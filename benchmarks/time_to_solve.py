@@ -231,7 +231,7 @@ def main() -> None:
     parser.add_argument("--configs", nargs="+", default=list(CONFIGURATIONS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--eval-every", type=int, default=2_000, help="env steps")
-    parser.add_argument("--cap-s", type=float, default=240.0, help="time cap per run")
+    parser.add_argument("--cap-s", type=float, default=120.0, help="time cap per run")
     parser.add_argument("--max-steps", type=int, default=150_000, help="env-step cap per run")
     parser.add_argument("--json", type=Path, help="write the records to this file")
     parser.add_argument(
