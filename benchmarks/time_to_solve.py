@@ -29,7 +29,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import psutil
 from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.dqn import DQNConfig
@@ -38,7 +37,7 @@ from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 from course_utils.envs import ENV_ID, register_with_rllib
 from course_utils.models import flatten_observations_connector
 from course_utils.ray_session import ray_session
-from course_utils.training import DQNSettings, build_algo, train
+from course_utils.training import DQNSettings, build_algo, seed_replay_buffer, train
 
 SOLVED_RETURN = 475.0
 EVAL_EPISODES = 20
@@ -89,7 +88,7 @@ def build_rllib_tuned(settings: DQNSettings) -> Algorithm:
         .reporting(min_sample_timesteps_per_iteration=settings.steps_per_iteration)
         .build_algo()
     )
-    algo.local_replay_buffer.rng = np.random.default_rng(settings.seed)
+    seed_replay_buffer(algo, settings.seed)
     return algo
 
 

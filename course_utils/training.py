@@ -230,7 +230,7 @@ def build_config(settings: DQNSettings) -> DQNConfig:
     """Turns :class:`DQNSettings` into RLlib's ``DQNConfig`` for the dict CartPole."""
     register_with_rllib()
     replay_type = (
-        "PrioritizedEpisodeReplayBuffer" if settings.prioritized_replay else ("EpisodeReplayBuffer")
+        "PrioritizedEpisodeReplayBuffer" if settings.prioritized_replay else "EpisodeReplayBuffer"
     )
     config = (
         DQNConfig()
@@ -279,8 +279,13 @@ def build_algo(settings: DQNSettings) -> Algorithm:
     Needs a running Ray.
     """
     algo = build_config(settings).build_algo()
-    algo.local_replay_buffer.rng = np.random.default_rng(settings.seed)
+    seed_replay_buffer(algo, settings.seed)
     return algo
+
+
+def seed_replay_buffer(algo: Algorithm, seed: int) -> None:
+    """Seeds the generator RLlib 2.61's episode replay buffers sample with (unseeded by RLlib)."""
+    algo.local_replay_buffer.rng = np.random.default_rng(seed)
 
 
 @dataclasses.dataclass
@@ -315,14 +320,18 @@ class TrainingResult:
         return int(self.history["env_steps"].iloc[-1]) if len(self.history) else 0
 
 
-def iteration_row(result: dict, iteration: int, elapsed: float) -> dict[str, float]:
-    """Picks the course's metrics out of one ``algo.train()`` result dict."""
+def iteration_row(result: dict, iteration: int) -> dict[str, float]:
+    """Picks the course's metrics out of one ``algo.train()`` result dict.
+
+    ``time_s`` and ``eval_return_mean`` are left NaN for the loop to fill in, since the
+    iteration's time includes its evaluation.
+    """
     runners = result.get(ENV_RUNNER_RESULTS, {})
     learner = result.get(LEARNER_RESULTS, {}).get("default_policy", {})
     return {
         "iteration": iteration,
         "env_steps": int(runners.get(NUM_ENV_STEPS_SAMPLED_LIFETIME, 0)),
-        "time_s": round(elapsed, 3),
+        "time_s": math.nan,
         "episode_return_mean": float(runners.get(EPISODE_RETURN_MEAN, math.nan)),
         "eval_return_mean": math.nan,
         "loss": float(learner.get("qf_loss", math.nan)),
@@ -361,6 +370,7 @@ def train(
     rows: list[dict[str, float]] = []
     solved = interrupted = False
     checkpoint: Path | None = None
+    checkpointed_rows = -1  # History length at the last checkpoint: no state saved twice.
     start = time.perf_counter()
     bar = tqdm(total=settings.max_env_steps, unit="step", disable=not progress, desc="DQN")
     try:
@@ -368,7 +378,7 @@ def train(
         next_evaluation = settings.eval_every_env_steps
         while not rows or rows[-1]["env_steps"] < settings.max_env_steps:
             iteration += 1
-            row = iteration_row(algo.train(), iteration, time.perf_counter() - start)
+            row = iteration_row(algo.train(), iteration)
             is_last = row["env_steps"] >= settings.max_env_steps
             if row["env_steps"] >= next_evaluation or is_last:
                 every = settings.eval_every_env_steps
@@ -392,16 +402,17 @@ def train(
                 on_iteration(pd.DataFrame(rows))
             if checkpoint_dir and iteration % settings.checkpoint_every_iterations == 0:
                 checkpoint = Path(algo.save_to_path(checkpoint_dir))
+                checkpointed_rows = len(rows)
             if solved:
                 break
     except KeyboardInterrupt:
         interrupted = True
     finally:
         bar.close()
-    if checkpoint_dir is not None:
+    if checkpoint_dir is not None and checkpointed_rows != len(rows):
         checkpoint = Path(algo.save_to_path(checkpoint_dir))
     result = TrainingResult(
-        history=pd.DataFrame(rows, columns=list(iteration_row({}, 0, 0.0))),
+        history=pd.DataFrame(rows, columns=list(iteration_row({}, 0))),
         checkpoint=checkpoint,
         solved=solved,
         interrupted=interrupted,
