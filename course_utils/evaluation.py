@@ -12,6 +12,7 @@ application never start (or even import) Ray.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import zipfile
@@ -115,15 +116,19 @@ class QNetwork(nn.Module):
             inputs: Any = torch.cat([observations[k].reshape(batch, -1) for k in self.keys], -1)
         else:
             inputs = observations
+        # RLlib's Columns.OBS and QF_PREDS, spelled out: this module must import without Ray.
         return self.rl_module.compute_q_values({"obs": inputs})["qf_preds"]
 
 
-def module_q_values(rl_module: nn.Module, observations: ObservationBatch, *, flatten: bool):
+def module_q_values(
+    rl_module: nn.Module, observations: ObservationBatch, *, flatten: bool
+) -> np.ndarray:
     """Q-values of an RLlib DQN module for a batch, with RLlib's own flattening if asked.
 
     Returns:
         A numpy array of shape ``(batch, num_actions)``.
     """
+    from ray.rllib.algorithms.dqn.default_dqn_rl_module import QF_PREDS
     from ray.rllib.core.columns import Columns
     from ray.rllib.utils.numpy import flatten_inputs_to_1d_tensor
 
@@ -133,7 +138,7 @@ def module_q_values(rl_module: nn.Module, observations: ObservationBatch, *, fla
     else:
         inputs = {key: as_float_tensor(value) for key, value in observations.items()}
     with torch.no_grad():
-        return rl_module.compute_q_values({Columns.OBS: inputs})["qf_preds"].numpy()
+        return rl_module.compute_q_values({Columns.OBS: inputs})[QF_PREDS].numpy()
 
 
 def module_policy(rl_module: nn.Module, *, flatten: bool) -> GreedyPolicy:
@@ -171,8 +176,6 @@ def export_policy(
     Returns:
         The path written.
     """
-    import copy
-
     keys = list(observation_space.spaces)
     network = QNetwork(copy.deepcopy(rl_module).cpu().eval(), flatten=flatten, keys=keys)
     example = {
