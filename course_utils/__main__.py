@@ -13,6 +13,10 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from course_utils.evaluation import EvaluationResult
 
 FINAL_EVAL_SEED = 0
 """Seed of the first episode of the final evaluation (``evaluate``'s default too)."""
@@ -60,6 +64,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def print_evaluation(evaluation: EvaluationResult) -> None:
+    """Prints the one line both commands end with (tests compare train's and evaluate's)."""
+    print(
+        f"Greedy evaluation over {len(evaluation.returns)} episodes: mean return "
+        f"{evaluation.mean_return:.1f} (std {evaluation.std_return:.1f})"
+    )
+
+
 def command_train(args: argparse.Namespace) -> int:
     """Trains, exports and evaluates; writes the five artifacts into ``args.out``."""
     if args.fast:
@@ -71,7 +83,7 @@ def command_train(args: argparse.Namespace) -> int:
     from course_utils.plotting import plot_learning_curve
     from course_utils.ray_session import ray_session
     from course_utils.rendering import record_episode, save_gif
-    from course_utils.training import default_settings, train
+    from course_utils.training import default_settings, summary_line, train
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -95,15 +107,10 @@ def command_train(args: argparse.Namespace) -> int:
     env.close()
     save_gif(episode.frames, out / "agent.gif")
     evaluation = run_greedy_episodes(policy, episodes=FINAL_EVAL_EPISODES, seed=FINAL_EVAL_SEED)
-    print(
-        f"{'Interrupted' if result.interrupted else 'Done'} after {result.env_steps} env steps "
-        f"and {result.history['time_s'].iloc[-1]:.0f} s."
-    )
+    if args.quiet:  # Otherwise train() has printed this line under its progress bar.
+        print(summary_line(result))
     print(f"Wrote {out}/: checkpoint/, policy.pt, history.csv, learning_curve.png, agent.gif")
-    print(
-        f"Greedy evaluation over {FINAL_EVAL_EPISODES} episodes: mean return "
-        f"{evaluation.mean_return:.1f} (std {evaluation.std_return:.1f})"
-    )
+    print_evaluation(evaluation)
     return 0
 
 
@@ -112,11 +119,7 @@ def command_evaluate(args: argparse.Namespace) -> int:
     from course_utils.evaluation import load_policy, run_greedy_episodes
 
     policy = load_policy(args.policy)
-    evaluation = run_greedy_episodes(policy, episodes=args.episodes, seed=args.seed)
-    print(
-        f"Greedy evaluation over {args.episodes} episodes: mean return "
-        f"{evaluation.mean_return:.1f} (std {evaluation.std_return:.1f})"
-    )
+    print_evaluation(run_greedy_episodes(policy, episodes=args.episodes, seed=args.seed))
     return 0
 
 
