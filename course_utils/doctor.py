@@ -98,25 +98,14 @@ def check_ray() -> str:
 def check_forward_pass() -> str:
     """The course's dict DQN module builds and computes Q-values for a dict batch."""
     import torch
-    from gymnasium import spaces
-    from ray.rllib.algorithms.dqn.torch.default_dqn_torch_rl_module import (
-        DefaultDQNTorchRLModule,
-    )
+    from ray.rllib.algorithms.dqn.default_dqn_rl_module import QF_PREDS
     from ray.rllib.core.columns import Columns
-    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-    from course_utils.envs import dict_observation_space
-    from course_utils.models import DictDQNCatalog
+    from course_utils.training import DQNSettings, build_module
 
-    module = RLModuleSpec(
-        module_class=DefaultDQNTorchRLModule,
-        catalog_class=DictDQNCatalog,
-        observation_space=dict_observation_space(),
-        action_space=spaces.Discrete(2),
-        model_config={"num_atoms": 1, "dueling": True, "double_q": True, "epsilon": 0.0},
-    ).build()
+    module = build_module(DQNSettings())
     batch = {Columns.OBS: {"cart": torch.zeros(4, 2), "pole": torch.zeros(4, 2)}}
-    q_values = module.compute_q_values(batch)["qf_preds"]
+    q_values = module.compute_q_values(batch)[QF_PREDS]
     if tuple(q_values.shape) != (4, 2):
         raise AssertionError(f"Q-values have shape {tuple(q_values.shape)}, expected (4, 2).")
     return f"Q-values {tuple(q_values.shape)} from a dict batch"

@@ -1,8 +1,9 @@
 """Training DQN on the dict CartPole: the hyperparameters, the RLlib config, the loop.
 
 Reads top to bottom: :class:`DQNSettings` holds every choice with the reason for its value,
-:func:`build_config` turns it into RLlib's ``DQNConfig``, :func:`train` runs the loop (progress
-bar, per-iteration history, greedy evaluation, early stop, checkpoints, Ctrl-C).
+:func:`build_config` turns it into RLlib's ``DQNConfig`` (:func:`build_module` builds its
+RLModule without Ray), :func:`train` runs the loop (progress bar, per-iteration history, greedy
+evaluation, early stop, checkpoints, Ctrl-C).
 
 Example:
     >>> from course_utils.ray_session import ray_session
@@ -26,11 +27,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 import torch
 from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.dqn import DQNConfig
+from ray.rllib.core import DEFAULT_MODULE_ID
+from ray.rllib.core.rl_module.rl_module import RLModule
 from ray.rllib.utils.metrics import (
     ENV_RUNNER_RESULTS,
     EPISODE_RETURN_MEAN,
@@ -268,6 +272,30 @@ def build_config(settings: DQNSettings) -> DQNConfig:
         trunk_hiddens=settings.trunk_hiddens,
         head_hiddens=settings.head_hiddens,
     )
+
+
+def build_module(settings: DQNSettings) -> RLModule:
+    """Builds the RLModule that training with ``settings`` uses, without Ray.
+
+    It is RLlib's own construction: the env-to-module connector pipeline gives the module's
+    observation space (the env's ``Dict`` for the dict model, the ``FlattenObservations``
+    connector's ``Box(4,)`` for the flattened baseline), then ``get_rl_module_spec`` fills in
+    the module class, catalog and model config that ``DQNConfig`` sets. The weights are
+    RLlib's untrained initialisation.
+
+    Example:
+        >>> module = build_module(DQNSettings(flatten=True))
+        >>> module.observation_space.shape, type(module.encoder).__name__
+        ((4,), 'TorchMLPEncoder')
+    """
+    config = build_config(settings)
+    env = gym.make(ENV_ID)
+    try:
+        pipeline = config.build_env_to_module_connector(env=env)
+        spaces = {DEFAULT_MODULE_ID: (pipeline.observation_space, env.action_space)}
+    finally:
+        env.close()
+    return config.get_rl_module_spec(spaces=spaces).build()
 
 
 def build_algo(settings: DQNSettings) -> Algorithm:

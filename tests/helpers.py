@@ -1,4 +1,4 @@
-"""Small builders shared by several test files (imported as ``helpers``)."""
+"""Small builders and controllers shared by several test files (imported as ``helpers``)."""
 
 from __future__ import annotations
 
@@ -6,49 +6,47 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from gymnasium import spaces
-from ray.rllib.algorithms.dqn.torch.default_dqn_torch_rl_module import DefaultDQNTorchRLModule
-from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
-from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.core.rl_module.rl_module import RLModule
 
 from course_utils.envs import dict_observation_space
-from course_utils.evaluation import export_policy, stack_observations
-from course_utils.models import DictDQNCatalog
-
-DQN_MODEL_CONFIG = {"num_atoms": 1, "dueling": True, "double_q": True, "epsilon": 0.0}
-"""What DQNConfig adds to every model config; needed when building a module by hand."""
+from course_utils.evaluation import ObservationBatch, export_policy, stack_observations
+from course_utils.training import DQNSettings, build_module
 
 
-def build_dict_module(observation_space=None, **model_config) -> DefaultDQNTorchRLModule:
-    """A DQN RLModule with the course's dict catalog, built without Ray."""
-    return RLModuleSpec(
-        module_class=DefaultDQNTorchRLModule,
-        catalog_class=DictDQNCatalog,
-        observation_space=observation_space or dict_observation_space(),
-        action_space=spaces.Discrete(2),
-        model_config={**DQN_MODEL_CONFIG, **model_config},
-    ).build()
+def _pushes_right(observation: dict[str, np.ndarray]) -> np.ndarray:
+    """Whether the balancing controller pushes right, for one observation or a batch."""
+    x, x_dot = observation["cart"][..., 0], observation["cart"][..., 1]
+    theta, theta_dot = observation["pole"][..., 0], observation["pole"][..., 1]
+    return theta + 0.5 * theta_dot + 0.05 * x + 0.1 * x_dot > 0
 
 
-def build_flat_module() -> DefaultDQNTorchRLModule:
-    """RLlib's default DQN RLModule on CartPole's flat 4-vector, built without Ray."""
-    return RLModuleSpec(
-        module_class=DefaultDQNTorchRLModule,
-        observation_space=spaces.Box(-np.inf, np.inf, (4,), np.float32),
-        action_space=spaces.Discrete(2),
-        model_config=DQN_MODEL_CONFIG
-        | vars(DefaultModelConfig(fcnet_hiddens=[64, 64], fcnet_activation="relu")),
-    ).build()
+def balancing_policy(observation: dict[str, np.ndarray]) -> int:
+    """A hand-made controller that keeps the dict CartPole up for 500 steps.
+
+    Pushes toward where the pole is falling, a little against the cart's drift.
+
+    Args:
+        observation: One dict observation, ``{"cart": [x, x_dot], "pole": [theta, theta_dot]}``.
+
+    Returns:
+        The action, 1 (push right) or 0 (push left), as ``env.step`` takes it.
+    """
+    return int(_pushes_right(observation))
 
 
-def dqn_module(*, flatten: bool, seed: int = 0) -> DefaultDQNTorchRLModule:
+def balancing_batch_policy(observations: ObservationBatch) -> np.ndarray:
+    """:func:`balancing_policy` for a batch: one action per row, as evaluation policies act."""
+    return _pushes_right(observations).astype(int)
+
+
+def dqn_module(*, flatten: bool, seed: int = 0) -> RLModule:
     """An untrained DQN module, dict or flattened, with random but seeded weights.
 
     The weights are redrawn with a large spread so that greedy actions vary across
     observations: RLlib's initialisation alone can make one action win everywhere, which
     would let an action comparison pass trivially.
     """
-    module = build_flat_module() if flatten else build_dict_module()
+    module = build_module(DQNSettings(flatten=flatten))
     generator = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         for parameter in module.parameters():

@@ -9,7 +9,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from helpers import dqn_module, exported_policy_file, sampled_observations
+from helpers import balancing_batch_policy, dqn_module, exported_policy_file, sampled_observations
 
 from course_utils.envs import dict_observation_space
 from course_utils.evaluation import (
@@ -20,18 +20,11 @@ from course_utils.evaluation import (
 )
 
 
-def balancing_policy(observations):
-    """A hand-made controller that keeps CartPole up: push toward where the pole falls."""
-    pole = observations["pole"]
-    cart = observations["cart"]
-    return (pole[:, 0] + 0.5 * pole[:, 1] + 0.01 * cart[:, 0] + 0.1 * cart[:, 1] > 0).astype(int)
-
-
 def test_balancing_controller_solves_and_random_start_states_repeat():
     """The evaluation loop reaches 500 with a good controller and is seed-reproducible."""
-    result = run_greedy_episodes(balancing_policy, episodes=5, seed=3)
+    result = run_greedy_episodes(balancing_batch_policy, episodes=5, seed=3)
     assert result.mean_return == 500.0
-    assert result.returns == run_greedy_episodes(balancing_policy, episodes=5, seed=3).returns
+    assert result.returns == run_greedy_episodes(balancing_batch_policy, episodes=5, seed=3).returns
 
 
 def test_always_left_fails_fast():
@@ -45,7 +38,7 @@ def test_always_left_fails_fast():
 def test_bad_episode_count_is_refused(episodes):
     """Zero, negative or fractional episode counts give a clear error."""
     with pytest.raises(ValueError, match="positive integer"):
-        run_greedy_episodes(balancing_policy, episodes=episodes)
+        run_greedy_episodes(balancing_batch_policy, episodes=episodes)
 
 
 @pytest.mark.parametrize("flatten", [False, True], ids=["dict", "flattened"])

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
-from helpers import build_dict_module
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.models.base import ENCODER_OUT
 from ray.rllib.core.models.configs import CNNEncoderConfig, MLPEncoderConfig
@@ -22,8 +21,7 @@ from course_utils.models import (
     dict_encoder_config,
     flatten_observations_connector,
 )
-from course_utils.ray_session import ray_session
-from course_utils.training import DQNSettings, build_config
+from course_utils.training import DQNSettings, build_config, build_module
 
 
 def test_branch_for_a_vector_is_an_mlp_sized_from_the_space():
@@ -86,7 +84,7 @@ def test_configure_model_fails_early_for_an_unfit_space():
 
 def test_module_has_one_branch_per_key_then_trunk_and_dueling_heads():
     """The catalog builds branches cart/pole, a trunk, and DQN's own advantage/value heads."""
-    module = build_dict_module(branch_hiddens=[16], trunk_hiddens=[32])
+    module = build_module(DQNSettings(branch_hiddens=(16,), trunk_hiddens=(32,)))
     assert isinstance(module.encoder, DictEncoder)
     assert list(module.encoder.branches) == ["cart", "pole"]
     assert module.encoder.trunk[0].in_features == 32  # 16 per branch, side by side
@@ -96,14 +94,14 @@ def test_module_has_one_branch_per_key_then_trunk_and_dueling_heads():
 
 def test_forward_pass_on_a_dict_batch_gives_q_values():
     """A batch of dict observations gives one Q-value per action per row."""
-    module = build_dict_module()
+    module = build_module(DQNSettings())
     batch = {Columns.OBS: {"cart": torch.randn(7, 2), "pole": torch.randn(7, 2)}}
     assert module.compute_q_values(batch)["qf_preds"].shape == (7, 2)
 
 
 def test_encoder_refuses_a_flat_tensor_with_a_pointer_to_the_connector():
     """Feeding a flat tensor (e.g. after FlattenObservations) is a clear TypeError."""
-    module = build_dict_module()
+    module = build_module(DQNSettings())
     with pytest.raises(TypeError, match="FlattenObservations"):
         module.encoder({Columns.OBS: torch.zeros(3, 4)})
     with pytest.raises(KeyError, match="pole"):
@@ -112,7 +110,7 @@ def test_encoder_refuses_a_flat_tensor_with_a_pointer_to_the_connector():
 
 def test_each_key_reaches_the_output():
     """Changing only one key's values changes the latent: no key is ignored."""
-    encoder = build_dict_module().encoder
+    encoder = build_module(DQNSettings()).encoder
     base = {"cart": torch.randn(5, 2), "pole": torch.randn(5, 2)}
     latent = encoder({Columns.OBS: base})[ENCODER_OUT]
     for key in base:
@@ -137,13 +135,6 @@ def test_flattened_baseline_uses_rllib_default_encoder_with_matching_widths():
     configure_model(config, dict_observation_space(), flatten=False)
     assert config.rl_module_spec.catalog_class is DictDQNCatalog
     assert config._env_to_module_connector is None
-
-
-@pytest.fixture(scope="module")
-def ray_for_module():
-    """One small Ray for the training-step tests of this file."""
-    with ray_session():
-        yield
 
 
 def quick_settings(**overrides) -> DQNSettings:
@@ -181,7 +172,7 @@ def test_training_step_feeds_dicts_to_the_encoder_and_trains_every_branch(ray_fo
 
 def test_each_branch_gets_gradient_from_the_td_loss():
     """Backpropagating a Q-value loss gives every branch parameter a non-zero gradient."""
-    module = build_dict_module()
+    module = build_module(DQNSettings())
     batch = {Columns.OBS: {"cart": torch.randn(16, 2), "pole": torch.randn(16, 2)}}
     module.compute_q_values(batch)["qf_preds"].pow(2).mean().backward()
     for name, parameter in module.encoder.named_parameters():

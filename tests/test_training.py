@@ -10,7 +10,6 @@ import pytest
 
 from course_utils.envs import dict_observation_space
 from course_utils.evaluation import module_q_values, stack_observations
-from course_utils.ray_session import ray_session
 from course_utils.training import (
     FAST_BUDGET,
     DQNSettings,
@@ -103,13 +102,6 @@ def short_settings(**overrides) -> DQNSettings:
         "checkpoint_every_iterations": 2,
     }
     return DQNSettings(**(budget | overrides))
-
-
-@pytest.fixture(scope="module")
-def ray_for_module():
-    """One small Ray for this file's training runs."""
-    with ray_session():
-        yield
 
 
 @pytest.fixture(scope="module")
