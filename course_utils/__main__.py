@@ -91,10 +91,7 @@ def command_train(args: argparse.Namespace) -> int:
     with ray_session():
         result = train(settings, out_dir=out, progress=not args.quiet)
         policy_path = export_policy(
-            result.algo.get_module(),
-            out / "policy.pt",
-            flatten=settings.flatten,
-            observation_space=dict_observation_space(),
+            result.algo.get_module(), out / "policy.pt", observation_space=dict_observation_space()
         )
         result.algo.stop()
     result.history.to_csv(out / "history.csv", index=False)

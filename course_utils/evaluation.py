@@ -2,7 +2,8 @@
 
 Two kinds of policy run here, both as "a batch of dict observations in, actions out":
 
-- an RLlib ``RLModule`` straight from training (:func:`module_q_values`, :func:`evaluate_module`);
+- an RLlib ``RLModule`` straight from training (:func:`module_q_values`, :func:`evaluate_module`),
+  dict model or flattened baseline: the module's observation space says which;
 - an exported policy file (:func:`export_policy`), loaded with torch alone by
   :func:`load_policy`: the form to ship into an application.
 
@@ -96,6 +97,26 @@ def run_greedy_episodes(
     return EvaluationResult(returns=tuple(float(r) for r in returns))
 
 
+def takes_flat_observations(rl_module: nn.Module) -> bool:
+    """Whether an RLlib module reads one flat vector (the flattened baseline), not a dict.
+
+    The module knows: RLlib builds it for the observation space its env-to-module connectors
+    produce, the env's ``Dict`` for the dict model and ``FlattenObservations``' ``Box`` for
+    the flattened baseline.
+
+    Raises:
+        ValueError: If the module has no observation space, so it cannot say what it reads.
+    """
+    space = rl_module.observation_space
+    if space is None:
+        raise ValueError(
+            f"{type(rl_module).__name__} has no observation_space, so whether it reads dicts "
+            "or flat vectors is unknown. Pass an RLlib module built from a config, e.g. "
+            "algo.get_module() or course_utils.training.build_module(settings)."
+        )
+    return not isinstance(space, gym.spaces.Dict)
+
+
 class QNetwork(nn.Module):
     """An RLlib DQN module's Q-value path as a plain ``nn.Module``: dict in, Q-values out.
 
@@ -103,11 +124,11 @@ class QNetwork(nn.Module):
     does outside the module: concatenates the keys in sorted order.
     """
 
-    def __init__(self, rl_module: nn.Module, *, flatten: bool, keys: list[str]) -> None:
+    def __init__(self, rl_module: nn.Module, *, keys: list[str]) -> None:
         super().__init__()
         self.rl_module = rl_module
-        self.flatten = flatten
-        self.keys = sorted(keys) if flatten else list(keys)
+        self.flatten = takes_flat_observations(rl_module)
+        self.keys = sorted(keys) if self.flatten else list(keys)
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
         """Returns Q-values of shape ``(batch, num_actions)``."""
@@ -120,10 +141,8 @@ class QNetwork(nn.Module):
         return self.rl_module.compute_q_values({"obs": inputs})["qf_preds"]
 
 
-def module_q_values(
-    rl_module: nn.Module, observations: ObservationBatch, *, flatten: bool
-) -> np.ndarray:
-    """Q-values of an RLlib DQN module for a batch, with RLlib's own flattening if asked.
+def module_q_values(rl_module: nn.Module, observations: ObservationBatch) -> np.ndarray:
+    """Q-values of an RLlib DQN module for a batch, flattened as RLlib does if it reads flat.
 
     Returns:
         A numpy array of shape ``(batch, num_actions)``.
@@ -132,7 +151,7 @@ def module_q_values(
     from ray.rllib.core.columns import Columns
     from ray.rllib.utils.numpy import flatten_inputs_to_1d_tensor
 
-    if flatten:
+    if takes_flat_observations(rl_module):
         # The same function RLlib's FlattenObservations connector calls.
         inputs: Any = as_float_tensor(flatten_inputs_to_1d_tensor(observations, batch_axis=True))
     else:
@@ -141,43 +160,34 @@ def module_q_values(
         return rl_module.compute_q_values({Columns.OBS: inputs})[QF_PREDS].numpy()
 
 
-def module_policy(rl_module: nn.Module, *, flatten: bool) -> GreedyPolicy:
+def module_policy(rl_module: nn.Module) -> GreedyPolicy:
     """The greedy policy of an RLlib DQN module: argmax of its Q-values."""
-    return lambda observations: module_q_values(rl_module, observations, flatten=flatten).argmax(
-        axis=-1
-    )
+    return lambda observations: module_q_values(rl_module, observations).argmax(axis=-1)
 
 
-def evaluate_module(
-    rl_module: nn.Module, *, flatten: bool, episodes: int = 20, seed: int = 0
-) -> EvaluationResult:
+def evaluate_module(rl_module: nn.Module, *, episodes: int = 20, seed: int = 0) -> EvaluationResult:
     """Greedy evaluation of an RLlib DQN module (e.g. ``algo.get_module()``)."""
     was_training = rl_module.training
     rl_module.eval()
     try:
-        return run_greedy_episodes(
-            module_policy(rl_module, flatten=flatten), episodes=episodes, seed=seed
-        )
+        return run_greedy_episodes(module_policy(rl_module), episodes=episodes, seed=seed)
     finally:
         rl_module.train(was_training)
 
 
-def export_policy(
-    rl_module: nn.Module, path: str | Path, *, flatten: bool, observation_space: gym.Space
-) -> Path:
+def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: gym.Space) -> Path:
     """Writes the module's greedy Q-network as a ``torch.export`` file; needs no Ray to load.
 
     Args:
         rl_module: The trained RLlib DQN module (``algo.get_module()``).
         path: Output file, conventionally ``policy.pt``.
-        flatten: Whether the module is the flattened baseline (the export then flattens).
         observation_space: The env's ``Dict`` observation space (keys, shapes).
 
     Returns:
         The path written.
     """
     keys = list(observation_space.spaces)
-    network = QNetwork(copy.deepcopy(rl_module).cpu().eval(), flatten=flatten, keys=keys)
+    network = QNetwork(copy.deepcopy(rl_module).cpu().eval(), keys=keys)
     example = {
         key: torch.zeros((2, *space.shape), dtype=torch.float32)
         for key, space in observation_space.spaces.items()
@@ -190,7 +200,7 @@ def export_policy(
         "format": POLICY_FORMAT,
         "keys": keys,
         "shapes": {key: list(space.shape) for key, space in observation_space.spaces.items()},
-        "flatten": flatten,
+        "flatten": network.flatten,
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -412,10 +412,7 @@ def train(
                 every = settings.eval_every_env_steps
                 next_evaluation = (row["env_steps"] // every + 1) * every
                 evaluation = evaluate_module(
-                    algo.get_module(),
-                    flatten=settings.flatten,
-                    episodes=settings.eval_episodes,
-                    seed=settings.seed + 10_000,
+                    algo.get_module(), episodes=settings.eval_episodes, seed=settings.seed + 10_000
                 )
                 row["eval_return_mean"] = evaluation.mean_return
                 solved = evaluation.mean_return >= settings.target_return

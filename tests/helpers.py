@@ -67,6 +67,5 @@ def exported_policy_file(folder: Path, *, flatten: bool = False) -> Path:
     return export_policy(
         dqn_module(flatten=flatten),
         folder / "policy.pt",
-        flatten=flatten,
         observation_space=dict_observation_space(),
     )

@@ -17,6 +17,7 @@ from course_utils.evaluation import (
     load_policy,
     module_q_values,
     run_greedy_episodes,
+    takes_flat_observations,
 )
 
 
@@ -44,18 +45,27 @@ def test_bad_episode_count_is_refused(episodes):
 @pytest.mark.parametrize("flatten", [False, True], ids=["dict", "flattened"])
 def test_exported_policy_acts_like_the_rllib_module(tmp_path, flatten):
     """On 2000 sampled observations the exported file's Q-values and greedy actions equal
-    the RLlib module's (for the flattened baseline, RLlib's own flattening)."""
+    the RLlib module's (for the flattened baseline, RLlib's own flattening); whether to
+    flatten comes from the module itself."""
     module = dqn_module(flatten=flatten)
-    path = export_policy(
-        module, tmp_path / "policy.pt", flatten=flatten, observation_space=dict_observation_space()
-    )
+    assert takes_flat_observations(module) is flatten
+    path = export_policy(module, tmp_path / "policy.pt", observation_space=dict_observation_space())
     policy = load_policy(path)
+    assert policy.metadata["flatten"] is flatten
     observations = sampled_observations(2000)
-    expected = module_q_values(module, observations, flatten=flatten)
+    expected = module_q_values(module, observations)
     np.testing.assert_allclose(policy.q_values(observations), expected, rtol=1e-5, atol=1e-6)
     assert np.array_equal(policy(observations), expected.argmax(axis=-1))
     # The random weights must not make the comparison trivial: both actions occur.
     assert 0 < policy(observations).mean() < 1
+
+
+def test_a_module_without_observation_space_is_refused_with_what_to_pass():
+    """A network that cannot say what it reads is refused by name, pointing to build_module."""
+    module = dqn_module(flatten=False)
+    module.observation_space = None
+    with pytest.raises(ValueError, match="DefaultDQNTorchRLModule has no observation_space"):
+        module_q_values(module, sampled_observations(2))
 
 
 def test_policy_file_loads_and_acts_without_ray(tmp_path):

@@ -150,10 +150,10 @@ def test_checkpoint_restores_identical_actions_and_the_step_counter(short_run):
     space.seed(1)
     observations = stack_observations([space.sample() for _ in range(500)])
     observations = {key: np.clip(values, -3, 3) for key, values in observations.items()}
-    trained = module_q_values(result.algo.get_module(), observations, flatten=False)
+    trained = module_q_values(result.algo.get_module(), observations)
     restored = restore(result.checkpoint)
     try:
-        again = module_q_values(restored.get_module(), observations, flatten=False)
+        again = module_q_values(restored.get_module(), observations)
         np.testing.assert_allclose(again, trained, rtol=1e-6, atol=1e-6)
         assert np.array_equal(again.argmax(-1), trained.argmax(-1))
         resumed = train(
