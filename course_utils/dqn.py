@@ -1,0 +1,208 @@
+"""RLlib's DQN with the course's replay path: :class:`CourseDQN`.
+
+RLlib's documented way to change how an algorithm trains is to subclass it and override
+``training_step``. :class:`CourseDQN` does exactly that and changes one thing, the replay:
+RLlib 2.61's DQN keeps episodes in an ``EpisodeReplayBuffer``, builds a one-step episode for
+every replayed transition and runs the learner connector over them; here the transitions
+live in a :class:`~course_utils.replay.DictReplayBuffer` and reach the learner as one batch
+of arrays. Everything else is RLlib's: the env runners, the RLModule built by the catalog
+(the course's dict encoder or RLlib's default), DQN's learner and loss (double-Q, dueling,
+Huber, the target network, gradient clipping, learning-rate and epsilon schedules),
+checkpoints.
+
+One training step, as RLlib's ``DQN._training_step_new_api_stack`` (``dqn.py`` in RLlib
+2.61) but with the replay in NumPy:
+
+1. sample env steps with the env runners (``synchronous_parallel_sample``);
+2. add them to the buffer;
+3. once ``num_steps_sampled_before_learning_starts`` is reached, draw
+   ``training_intensity x new env steps`` transitions (whole minibatches; a remainder
+   carries over to the next step) and train on them with ONE ``learner_group.update`` call,
+   ``minibatch_size=train_batch_size_per_learner``: one optimiser step per minibatch;
+4. set the sampled transitions' priorities from the returned TD errors;
+5. send the new weights to the env runners.
+
+RLlib's ``calculate_rr_weights`` rounds the replay ratio to whole sample and update calls
+and divides by ``num_env_runners + 1``; here the ratio is counted on the env steps actually
+sampled, so ``training_intensity`` means the same with any number of env runners.
+
+Use it by giving ``DQNConfig`` the class: ``DQNConfig(algo_class=CourseDQN)``; the buffer
+takes ``replay_buffer_config``'s ``capacity``, ``alpha`` and ``beta``, and is prioritised
+when its ``type`` names a prioritised buffer (as for RLlib's own).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection
+from typing import Any
+
+import numpy as np
+from ray.rllib.algorithms.algorithm import Algorithm
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+from ray.rllib.algorithms.dqn import DQN
+from ray.rllib.core import DEFAULT_MODULE_ID
+from ray.rllib.core.columns import Columns
+from ray.rllib.execution.rollout_ops import synchronous_parallel_sample
+from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
+from ray.rllib.utils.annotations import override
+from ray.rllib.utils.metrics import (
+    ENV_RUNNER_RESULTS,
+    ENV_RUNNER_SAMPLING_TIMER,
+    LEARNER_RESULTS,
+    LEARNER_UPDATE_TIMER,
+    NUM_AGENT_STEPS_SAMPLED_LIFETIME,
+    NUM_ENV_STEPS_SAMPLED_LIFETIME,
+    REPLAY_BUFFER_ADD_DATA_TIMER,
+    REPLAY_BUFFER_RESULTS,
+    REPLAY_BUFFER_SAMPLE_TIMER,
+    REPLAY_BUFFER_UPDATE_PRIOS_TIMER,
+    SYNCH_WORKER_WEIGHTS_TIMER,
+    TD_ERROR_KEY,
+    TIMERS,
+)
+
+from course_utils.replay import DictReplayBuffer
+
+REPLAY_STATE = "course_replay"
+"""Key of the buffer (and the replay-ratio carry) in the algorithm's state and checkpoints."""
+
+REPLAYED_TRANSITIONS_LIFETIME = "num_transitions_replayed_lifetime"
+"""Metric under ``REPLAY_BUFFER_RESULTS``: transitions drawn for training so far."""
+
+
+class CourseDQN(DQN):
+    """DQN whose replay is the course's :class:`~course_utils.replay.DictReplayBuffer`.
+
+    Needs a running Ray, like every RLlib algorithm. The buffer is ``self.local_replay_buffer``
+    (where RLlib's DQN keeps its own), seeded from ``config.seed``, and is saved in
+    checkpoints: an algorithm restored with ``Algorithm.from_checkpoint`` continues with
+    the same transitions and the same sampling generator.
+    """
+
+    @override(Algorithm)
+    def _create_local_replay_buffer_if_necessary(self, config: AlgorithmConfig) -> DictReplayBuffer:
+        replay = config["replay_buffer_config"]
+        self._replay_carry = 0.0  # Minibatches owed but not yet a whole one.
+        return DictReplayBuffer(
+            capacity=int(replay["capacity"]),
+            seed=config["seed"],
+            prioritized="Prioritized" in str(replay["type"]),
+            alpha=replay.get("alpha", 0.6),
+            beta=replay.get("beta", 0.4),
+        )
+
+    def _minibatches_owed(self, new_env_steps: int) -> int:
+        """Whole minibatches to train on after ``new_env_steps``, keeping the remainder."""
+        batch_size = self.config.total_train_batch_size
+        if not self.config.training_intensity:
+            return 1  # RLlib's DQN without an intensity: one update per sampling round.
+        self._replay_carry += self.config.training_intensity * new_env_steps / batch_size
+        owed = int(self._replay_carry)
+        self._replay_carry -= owed
+        return owed
+
+    @override(DQN)
+    def training_step(self) -> None:
+        with self.metrics.log_time((TIMERS, ENV_RUNNER_SAMPLING_TIMER)):
+            episodes, env_runner_results = synchronous_parallel_sample(
+                worker_set=self.env_runner_group,
+                concat=True,
+                sample_timeout_s=self.config.sample_timeout_s,
+                _uses_new_env_runners=True,
+                _return_metrics=True,
+            )
+        self.metrics.aggregate(env_runner_results, key=ENV_RUNNER_RESULTS)
+        with self.metrics.log_time((TIMERS, REPLAY_BUFFER_ADD_DATA_TIMER)):
+            new_env_steps = self.local_replay_buffer.add_episodes(episodes)
+
+        lifetime_steps = self.metrics.peek(
+            (ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME), default=0
+        )
+        if lifetime_steps < self.config.num_steps_sampled_before_learning_starts:
+            return
+        minibatches = self._minibatches_owed(new_env_steps)
+        if minibatches == 0:
+            return
+        batch_size = self.config.total_train_batch_size
+
+        with self.metrics.log_time((TIMERS, REPLAY_BUFFER_SAMPLE_TIMER)):
+            columns = self.local_replay_buffer.sample(
+                minibatches * batch_size, n_step=self.config.n_step, gamma=self.config.gamma
+            )
+        self.metrics.log_value(
+            (REPLAY_BUFFER_RESULTS, REPLAYED_TRANSITIONS_LIFETIME),
+            minibatches * batch_size,
+            reduce="lifetime_sum",
+        )
+
+        with self.metrics.log_time((TIMERS, LEARNER_UPDATE_TIMER)):
+            learner_results = self.learner_group.update(
+                batch=MultiAgentBatch(
+                    {DEFAULT_MODULE_ID: SampleBatch(_as_loss_columns(columns))},
+                    env_steps=minibatches * batch_size,
+                ),
+                minibatch_size=batch_size,
+                timesteps={
+                    NUM_ENV_STEPS_SAMPLED_LIFETIME: lifetime_steps,
+                    NUM_AGENT_STEPS_SAMPLED_LIFETIME: self.metrics.peek(
+                        (ENV_RUNNER_RESULTS, NUM_AGENT_STEPS_SAMPLED_LIFETIME), default={}
+                    ),
+                },
+            )
+            # The TD errors (one per replayed row, in batch order: the minibatches are
+            # consecutive slices) set the priorities; they are not a metric to log.
+            # (`peek()` gives a list per minibatch; NumPy reads it far faster than RLlib's
+            # `convert_to_numpy`, which walks it float by float.)
+            td_errors = np.concatenate(
+                [
+                    np.asarray(results[DEFAULT_MODULE_ID].pop(TD_ERROR_KEY).peek()).ravel()
+                    for results in learner_results
+                ]
+            )
+            self.metrics.aggregate(learner_results, key=LEARNER_RESULTS)
+
+        with self.metrics.log_time((TIMERS, REPLAY_BUFFER_UPDATE_PRIOS_TIMER)):
+            self.local_replay_buffer.update_priorities(td_errors)
+
+        with self.metrics.log_time((TIMERS, SYNCH_WORKER_WEIGHTS_TIMER)):
+            self.env_runner_group.sync_weights(
+                from_worker_or_learner_group=self.learner_group,
+                policies={DEFAULT_MODULE_ID},
+                inference_only=True,
+            )
+
+    @override(Algorithm)
+    def get_state(
+        self,
+        components: str | Collection[str] | None = None,
+        *,
+        not_components: str | Collection[str] | None = None,
+        **kwargs: Any,
+    ) -> dict[str, Any]:
+        state = super().get_state(components, not_components=not_components, **kwargs)
+        if self._check_component(REPLAY_STATE, components, not_components):
+            state[REPLAY_STATE] = {
+                "buffer": self.local_replay_buffer.get_state(),
+                "carry": self._replay_carry,
+            }
+        return state
+
+    @override(Algorithm)
+    def set_state(self, state: dict[str, Any]) -> None:
+        super().set_state(state)
+        if REPLAY_STATE in state:
+            self.local_replay_buffer.set_state(state[REPLAY_STATE]["buffer"])
+            self._replay_carry = state[REPLAY_STATE]["carry"]
+
+
+def _as_loss_columns(columns: dict[str, Any]) -> dict[str, Any]:
+    """The buffer's sample under RLlib's column names (``Columns.*``) for DQN's loss."""
+    return {
+        Columns.OBS: columns["obs"],
+        Columns.NEXT_OBS: columns["new_obs"],
+        Columns.ACTIONS: columns["actions"],
+        Columns.REWARDS: columns["rewards"],
+        Columns.TERMINATEDS: columns["terminateds"],
+        "n_step": columns["n_step"],  # DQN's loss reads these two by name (no Columns).
+        "weights": columns["weights"],
+    }
