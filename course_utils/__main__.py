@@ -1,7 +1,8 @@
 """The course's command line: ``python -m course_utils train|evaluate|doctor``.
 
 - ``train --out DIR``: trains with the course defaults and writes ``DIR/checkpoint/``,
-  ``DIR/policy.pt``, ``DIR/history.csv``, ``DIR/learning_curve.png`` and ``DIR/agent.gif``.
+  ``DIR/policy.pt``, ``DIR/history.csv``, ``DIR/learning_curve.png`` and ``DIR/agent.gif``;
+  every ``DQNSettings`` field is an option (``--lr 3e-4``, ``--no-dueling``; see ``--help``).
 - ``evaluate --policy DIR/policy.pt``: plays greedy episodes with the exported policy, on torch
   alone (Ray is not imported).
 - ``doctor``: checks this machine for the course.
@@ -10,6 +11,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 from pathlib import Path
@@ -41,8 +43,14 @@ def positive_int(text: str) -> int:
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The parser of the three sub-commands."""
+def build_parser(*, train_settings: bool = True) -> argparse.ArgumentParser:
+    """The parser of the three sub-commands.
+
+    Args:
+        train_settings: Give ``train`` its ``--fast`` and one option per ``DQNSettings`` field.
+            They come from ``course_utils.training``, which imports Ray, so :func:`main` adds
+            them only for the train command: ``evaluate`` must run without Ray.
+    """
     parser = argparse.ArgumentParser(
         prog="python -m course_utils", description=__doc__.split("\n")[0]
     )
@@ -50,10 +58,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = commands.add_parser("train", help="train DQN and write the five artifacts")
     train.add_argument("--out", type=Path, required=True, help="output folder")
-    train.add_argument("--seed", type=non_negative_int, default=0, help="training seed")
-    train.add_argument("--flatten", action="store_true", help="RLlib's flattened baseline")
-    train.add_argument("--fast", action="store_true", help="tiny budgets (as COURSE_FAST=1)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
+    if train_settings:
+        from course_utils.training import FAST_ENV_VAR, add_settings_arguments
+
+        train.add_argument(
+            "--fast", action="store_true", help=f"fast-mode budgets (as {FAST_ENV_VAR}=1)"
+        )
+        add_settings_arguments(train)
 
     evaluate = commands.add_parser("evaluate", help="greedy episodes of an exported policy")
     evaluate.add_argument("--policy", type=Path, required=True, help="a policy.pt from train")
@@ -72,24 +84,27 @@ def print_evaluation(evaluation: EvaluationResult) -> None:
     )
 
 
-def command_train(args: argparse.Namespace) -> int:
-    """Trains, exports and evaluates; writes the five artifacts into ``args.out``."""
-    if args.fast:
-        os.environ["COURSE_FAST"] = "1"
+def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """Trains, exports and evaluates; writes the five artifacts into ``args.out``.
+
+    ``parser`` reports settings that break a ``DQNSettings`` rule as a usage error.
+    """
     import gymnasium as gym
 
+    from course_utils import training
     from course_utils.envs import ENV_ID, dict_observation_space
     from course_utils.evaluation import export_policy, load_policy, run_greedy_episodes
     from course_utils.plotting import plot_learning_curve
     from course_utils.ray_session import ray_session
     from course_utils.rendering import record_episode, save_gif
-    from course_utils.training import default_settings, summary_line, train
 
+    if args.fast:
+        os.environ[training.FAST_ENV_VAR] = "1"
+    settings = training.settings_from_args(args, parser)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    settings = default_settings(seed=args.seed, flatten=args.flatten)
     with ray_session():
-        result = train(settings, out_dir=out, progress=not args.quiet)
+        result = training.train(settings, out_dir=out, progress=not args.quiet)
         policy_path = export_policy(
             result.algo.get_module(), out / "policy.pt", observation_space=dict_observation_space()
         )
@@ -105,7 +120,7 @@ def command_train(args: argparse.Namespace) -> int:
     save_gif(episode.frames, out / "agent.gif")
     evaluation = run_greedy_episodes(policy, episodes=FINAL_EVAL_EPISODES, seed=FINAL_EVAL_SEED)
     if args.quiet:  # Otherwise train() has printed this line under its progress bar.
-        print(summary_line(result))
+        print(training.summary_line(result))
     print(f"Wrote {out}/: checkpoint/, policy.pt, history.csv, learning_curve.png, agent.gif")
     print_evaluation(evaluation)
     return 0
@@ -131,9 +146,14 @@ def command_doctor(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Runs the command line; user errors print one clear line and exit with status 2."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(train_settings=argv[:1] == ["train"])
     args = parser.parse_args(argv)
-    commands = {"train": command_train, "evaluate": command_evaluate, "doctor": command_doctor}
+    commands = {
+        "train": functools.partial(command_train, parser=parser),
+        "evaluate": command_evaluate,
+        "doctor": command_doctor,
+    }
     try:
         return commands[args.command](args)
     except (FileNotFoundError, ValueError) as error:

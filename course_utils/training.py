@@ -3,7 +3,9 @@
 Reads top to bottom: :class:`DQNSettings` holds every choice with the reason for its value,
 :func:`build_config` turns it into RLlib's ``DQNConfig`` (:func:`build_module` builds its
 RLModule without Ray), :func:`train` runs the loop (progress bar, per-iteration history, greedy
-evaluation, early stop, checkpoints, Ctrl-C).
+evaluation, early stop, checkpoints, Ctrl-C). :func:`add_settings_arguments` and
+:func:`settings_from_args` give every setting a command-line option (the CLI's ``train``, the
+benchmark).
 
 Example:
     >>> from course_utils.ray_session import ray_session
@@ -15,6 +17,7 @@ Example:
 
 from __future__ import annotations
 
+import argparse
 import ast
 import dataclasses
 import inspect
@@ -23,9 +26,9 @@ import math
 import os
 import textwrap
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
-from typing import Any
+from typing import Any, get_type_hints
 
 import gymnasium as gym
 import numpy as np
@@ -167,10 +170,9 @@ class DQNSettings:
                 "DQNSettings needs 0 <= epsilon_end <= epsilon_start <= 1, got "
                 f"epsilon_start={self.epsilon_start!r}, epsilon_end={self.epsilon_end!r}."
             )
-        if self.num_env_runners < 0:
-            raise ValueError(
-                f"DQNSettings.num_env_runners must be >= 0, got {self.num_env_runners!r}."
-            )
+        for name in ("num_env_runners", "seed"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"DQNSettings.{name} must be >= 0, got {getattr(self, name)!r}.")
 
 
 def setting_docs() -> dict[str, str]:
@@ -228,6 +230,104 @@ def default_settings(**overrides: Any) -> DQNSettings:
         raise TypeError(f"Unknown DQNSettings field(s) {unknown}. Known fields: {sorted(fields)}.")
     budget = FAST_BUDGET if fast_mode() else {}
     return DQNSettings(**{**budget, **overrides})
+
+
+def _option_kwargs(name: str, annotation: Any) -> dict[str, Any]:
+    """The ``add_argument`` keywords that parse a field of this annotation from the command line.
+
+    Raises:
+        TypeError: If the annotation has no command-line form yet, naming the field.
+    """
+    if annotation is bool:
+        return {"action": argparse.BooleanOptionalAction}
+    if annotation is int:
+        return {"type": int, "metavar": "N"}
+    if annotation is float:
+        return {"type": float, "metavar": "X"}
+    if annotation == tuple[int, ...]:
+        return {"type": int, "nargs": "*", "metavar": "WIDTH"}
+    raise TypeError(
+        f"DQNSettings.{name} is annotated {annotation}, which has no command-line option. "
+        "Use bool, int, float or tuple[int, ...], or add that type to training._option_kwargs."
+    )
+
+
+def _shown(value: Any) -> str:
+    """A default as one would type it on the command line (a tuple: its numbers, or none)."""
+    if isinstance(value, tuple):
+        return " ".join(map(str, value)) or "none"
+    return str(value)
+
+
+def add_settings_arguments(
+    parser: argparse.ArgumentParser, *, exclude: Collection[str] = ()
+) -> None:
+    """Adds one ``--field-name`` option per :class:`DQNSettings` field, its docstring as help.
+
+    Options follow the field's annotation: ``int`` and ``float`` take one number, ``bool``
+    is a ``--flag`` / ``--no-flag`` pair, ``tuple[int, ...]`` takes any number of widths
+    (none: an empty tuple). Each help ends with the default, and the fast-mode budget where
+    ``COURSE_FAST=1`` changes it. :func:`settings_from_args` turns the parsed options into
+    settings; an option not given keeps :func:`default_settings`' value.
+
+    Args:
+        parser: The parser (or sub-command parser) to add the options to, in their own group.
+        exclude: Fields the caller sets itself and does not offer, e.g. the benchmark's seed.
+
+    Raises:
+        TypeError: If a field's annotation has no command-line form.
+
+    Example:
+        >>> parser = argparse.ArgumentParser()
+        >>> add_settings_arguments(parser)
+        >>> settings = settings_from_args(parser.parse_args(["--lr", "3e-4", "--flatten"]), parser)
+        >>> settings.lr, settings.flatten
+        (0.0003, True)
+    """
+    docs = setting_docs()
+    annotations = get_type_hints(DQNSettings)
+    group = parser.add_argument_group(
+        "DQN settings",
+        f"Every field of DQNSettings; those not given keep the course default ({FAST_ENV_VAR}=1: "
+        "the fast-mode budget).",
+    )
+    for field in dataclasses.fields(DQNSettings):
+        if field.name in exclude:
+            continue
+        fast = f"; {FAST_ENV_VAR}=1: {FAST_BUDGET[field.name]}" if field.name in FAST_BUDGET else ""
+        group.add_argument(
+            "--" + field.name.replace("_", "-"),
+            dest=field.name,
+            # Absent from the namespace unless given, so default_settings decides the rest.
+            default=argparse.SUPPRESS,
+            # argparse formats help with %-interpolation, so a literal % must be doubled.
+            help=f"{docs[field.name]} (default: {_shown(field.default)}{fast})".replace("%", "%%"),
+            **_option_kwargs(field.name, annotations[field.name]),
+        )
+
+
+def settings_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> DQNSettings:
+    """The settings a command line asks for: :func:`default_settings` with the options given.
+
+    Args:
+        args: What ``parser.parse_args`` returned for the options of
+            :func:`add_settings_arguments` (other options in it are ignored).
+        parser: The parser, which reports values that break a :class:`DQNSettings` rule.
+
+    Raises:
+        SystemExit: Through ``parser.error`` (status 2, with the usage line) if the values
+            break a rule, e.g. ``--lr 0`` or an ``--epsilon-end`` above ``--epsilon-start``.
+    """
+    fields = {field.name for field in dataclasses.fields(DQNSettings)}
+    given = {
+        name: tuple(value) if isinstance(value, list) else value
+        for name, value in vars(args).items()
+        if name in fields
+    }
+    try:
+        return default_settings(**given)
+    except ValueError as error:
+        parser.error(str(error))
 
 
 def build_config(settings: DQNSettings) -> DQNConfig:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import subprocess
 import sys
@@ -11,8 +12,9 @@ import pandas as pd
 import pytest
 from helpers import exported_policy_file
 
-from course_utils.__main__ import main
+from course_utils.__main__ import build_parser, main
 from course_utils.evaluation import load_policy
+from course_utils.training import DQNSettings, default_settings, setting_docs, settings_from_args
 
 MEAN_RETURN = re.compile(r"mean return ([0-9.]+)")
 
@@ -94,16 +96,86 @@ def test_corrupt_policy_is_a_clear_error(tmp_path, capsys):
         (["evaluate", "--policy", "p.pt", "--episodes", "-1"], "must be >= 1"),
         (["evaluate", "--policy", "p.pt", "--episodes", "0"], "must be >= 1"),
         (["train", "--out", "x", "--seed", "-3"], "must be >= 0"),
+        (["train", "--out", "x", "--lr", "fast"], "argument --lr: invalid float value: 'fast'"),
+        (["train", "--out", "x", "--lr", "0"], "DQNSettings.lr must be > 0, got 0.0"),
+        (["train", "--out", "x", "--trunk-hiddens", "wide"], "invalid int value: 'wide'"),
+        (["train", "--out", "x", "--epsilon-start", "0.01"], "epsilon_end <= epsilon_start"),
+        (["train", "--out", "x", "--dueling=yes"], "ignored explicit argument 'yes'"),
+        (["train", "--out", "x", "--learning-rate", "1e-3"], "unrecognized arguments"),
         (["train"], "--out"),
         (["fly"], "invalid choice"),
     ],
 )
 def test_bad_arguments_are_refused_by_the_parser(args, message, capsys):
-    """Negative counts, missing options and unknown commands exit 2 with a usage line."""
+    """Negative counts, values of the wrong type or against a DQNSettings rule, missing
+    options and unknown commands exit 2 with a usage line."""
     with pytest.raises(SystemExit) as exit_info:
         main(args)
     assert exit_info.value.code == 2
-    assert message in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert message in err
+    assert err.startswith("usage: python -m course_utils")
+
+
+def changed(value: bool | int | float | tuple[int, ...]) -> bool | int | float | tuple[int, ...]:
+    """A valid value other than the default, of the same type."""
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, tuple):
+        return (*value, 7)
+    return value + 1 if isinstance(value, int) else value / 2
+
+
+def option(name: str, value: bool | int | float | tuple[int, ...]) -> list[str]:
+    """The command-line words that set the field ``name`` to ``value``."""
+    flag = "--" + name.replace("_", "-")
+    if isinstance(value, bool):
+        return [flag if value else "--no-" + flag[2:]]
+    if isinstance(value, tuple):
+        return [flag, *map(str, value)]
+    return [flag, repr(value)]
+
+
+def parse_train(*words: str) -> DQNSettings:
+    """The settings ``python -m course_utils train --out x WORDS`` would train with."""
+    parser = build_parser()
+    return settings_from_args(parser.parse_args(["train", "--out", "x", *words]), parser)
+
+
+def test_every_setting_is_an_option_that_round_trips():
+    """Each DQNSettings field has a --field-name option; all of them set to non-default
+    values on one command line give exactly those settings."""
+    wanted = {field.name: changed(field.default) for field in dataclasses.fields(DQNSettings)}
+    words = [word for name, value in wanted.items() for word in option(name, value)]
+    assert dataclasses.asdict(parse_train(*words)) == wanted
+
+
+def test_width_options_take_any_number_of_widths():
+    """A tuple field takes several numbers, or none for an empty tuple."""
+    settings = parse_train("--branch-hiddens", "8", "4", "--trunk-hiddens")
+    assert settings.branch_hiddens == (8, 4)
+    assert settings.trunk_hiddens == ()
+
+
+@pytest.mark.parametrize("fast", ["0", "1"])
+def test_options_not_given_keep_the_course_defaults(monkeypatch, fast):
+    """Without options the command line trains with default_settings (fast budgets under
+    COURSE_FAST=1); a given option wins over the fast budget."""
+    monkeypatch.setenv("COURSE_FAST", fast)
+    assert parse_train() == default_settings()
+    assert parse_train("--max-env-steps", "7000") == default_settings(max_env_steps=7_000)
+
+
+def test_train_help_lists_every_setting_with_its_docstring(capsys):
+    """``train --help`` names every field's option and explains it with the field's docstring."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    unwrapped = "".join(out.split())  # argparse wraps lines, also after hyphens
+    for name, doc in setting_docs().items():
+        assert f"--{name.replace('_', '-')} " in out, name
+        assert "".join(doc.split()) in unwrapped, name
 
 
 def test_doctor_passes_on_this_machine():

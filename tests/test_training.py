@@ -42,6 +42,7 @@ def test_every_setting_has_a_docstring():
         ("gamma", 1.5, r"gamma must be in \(0, 1\]"),
         ("epsilon_end", 0.5, "epsilon_end <= epsilon_start"),
         ("num_env_runners", -1, "num_env_runners must be >= 0"),
+        ("seed", -1, "seed must be >= 0"),
     ],
 )
 def test_bad_settings_name_the_field(field, value, pattern):
