@@ -11,23 +11,28 @@ Configurations:
     rllib_tuned  RLlib's own tuned DQN CartPole hyperparameters (its tuned example
                  cartpole_dqn.py) on the dict env, flattened as RLlib teaches
 
+Every ``DQNSettings`` field the benchmark does not fix itself is an option (``--help`` lists
+them), for trying variants; the fixed ones are the seed (``--seeds``), ``flatten`` (the
+configuration), and the measure (``--eval-every``, ``--max-steps``, 20 episodes, 475).
+
 Usage:
     python benchmarks/time_to_solve.py                       # all configs, seeds 0 1 2
     python benchmarks/time_to_solve.py --configs dict --seeds 0 --json out.json
+    python benchmarks/time_to_solve.py --configs dict --lr 3e-3 --n-step 3
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
 import contextlib
 import dataclasses
 import json
 import statistics
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import psutil
 from ray.rllib.algorithms.algorithm import Algorithm
@@ -37,10 +42,30 @@ from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 from course_utils.envs import ENV_ID, register_with_rllib
 from course_utils.models import flatten_observations_connector
 from course_utils.ray_session import ray_session
-from course_utils.training import DQNSettings, build_algo, seed_replay_buffer, train
+from course_utils.training import (
+    DQNSettings,
+    TrainingResult,
+    add_settings_arguments,
+    build_algo,
+    seed_replay_buffer,
+    settings_from_args,
+    train,
+)
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 SOLVED_RETURN = 475.0
 EVAL_EPISODES = 20
+FIXED_FIELDS = (
+    "seed",
+    "flatten",
+    "eval_every_env_steps",
+    "max_env_steps",
+    "eval_episodes",
+    "target_return",
+)
+"""DQNSettings fields the benchmark sets itself (seeds, configurations, the measure)."""
 
 
 def rllib_tuned_config(seed: int) -> DQNConfig:
@@ -82,9 +107,15 @@ def rllib_tuned_config(seed: int) -> DQNConfig:
 
 
 def build_rllib_tuned(settings: DQNSettings) -> Algorithm:
-    """Builds RLlib's tuned config, reporting and seeding like the course's (fair timing)."""
+    """Builds RLlib's tuned config, reporting and seeding like the course's (fair timing).
+
+    Learning starts after ``settings.learning_starts`` env steps: the tuned example keeps
+    RLlib's default, 1,000, which is the course's default too, and a short run (the
+    benchmark's test) can start learning early.
+    """
     algo = (
         rllib_tuned_config(settings.seed)
+        .training(num_steps_sampled_before_learning_starts=settings.learning_starts)
         .reporting(min_sample_timesteps_per_iteration=settings.steps_per_iteration)
         .build_algo()
     )
@@ -94,30 +125,33 @@ def build_rllib_tuned(settings: DQNSettings) -> Algorithm:
 
 @dataclasses.dataclass
 class Configuration:
-    """A benchmarked configuration: loop settings and how to build its algorithm."""
+    """A benchmarked configuration: what it changes in the settings, how to build its algorithm."""
 
-    settings: Callable[[int], DQNSettings]
+    overrides: dict[str, bool]
     build: Callable[[DQNSettings], Algorithm]
 
 
 CONFIGURATIONS = {
-    "dict": Configuration(
-        settings=lambda seed: DQNSettings(seed=seed),
-        build=build_algo,
-    ),
-    "flat": Configuration(
-        settings=lambda seed: DQNSettings(seed=seed, flatten=True),
-        build=build_algo,
-    ),
-    "rllib_tuned": Configuration(
-        settings=lambda seed: DQNSettings(seed=seed, flatten=True),
-        build=lambda settings: (
-            rllib_tuned_config(settings.seed)
-            .reporting(min_sample_timesteps_per_iteration=settings.steps_per_iteration)
-            .build_algo()
-        ),
-    ),
+    "dict": Configuration(overrides={"flatten": False}, build=build_algo),
+    "flat": Configuration(overrides={"flatten": True}, build=build_algo),
+    "rllib_tuned": Configuration(overrides={"flatten": True}, build=build_rllib_tuned),
 }
+
+
+def train_configuration(
+    name: str,
+    settings: DQNSettings,
+    on_iteration: Callable[[pd.DataFrame], None] | None = None,
+) -> TrainingResult:
+    """Trains configuration ``name`` with ``settings`` (its overrides applied); Ray must run.
+
+    Call ``result.algo.stop()`` when done with the result.
+    """
+    configuration = CONFIGURATIONS[name]
+    settings = dataclasses.replace(settings, **configuration.overrides)
+    return train(
+        settings, algo=configuration.build(settings), progress=False, on_iteration=on_iteration
+    )
 
 
 class PeakMemory:
@@ -153,41 +187,20 @@ class PeakMemory:
         self.peak_bytes = max(self.peak_bytes, self._sample())
 
 
-def run_once(
-    name: str,
-    seed: int,
-    *,
-    eval_every: int,
-    cap_s: float,
-    max_steps: int,
-    overrides: dict | None = None,
-) -> dict:
-    """One timed run; returns the benchmark record."""
-    configuration = CONFIGURATIONS[name]
-    settings = dataclasses.replace(
-        configuration.settings(seed),
-        **(overrides or {}),
-        eval_every_env_steps=eval_every,
-        eval_episodes=EVAL_EPISODES,
-        target_return=SOLVED_RETURN,
-        max_env_steps=max_steps,
-    )
+def run_once(name: str, settings: DQNSettings, *, cap_s: float) -> dict:
+    """One timed run of configuration ``name``; returns the benchmark record."""
     with PeakMemory() as memory:
         start = time.perf_counter()
         with ray_session():
-            algo = configuration.build(settings)
-            result = train(
-                settings,
-                algo=algo,
-                progress=False,
-                on_iteration=lambda history: _stop_at_cap(start, cap_s),
+            result = train_configuration(
+                name, settings, on_iteration=lambda history: _stop_at_cap(start, cap_s)
             )
             wall = time.perf_counter() - start  # The clock stops at the solving evaluation.
-            algo.stop()
+            result.algo.stop()
     steps = result.env_steps
     return {
         "config": name,
-        "seed": seed,
+        "seed": settings.seed,
         "solved": bool(result.solved and wall <= cap_s),
         "wall_s": round(wall, 1),
         "env_steps": steps,
@@ -224,8 +237,8 @@ def print_table(records: list[dict]) -> None:
         )
 
 
-def main() -> None:
-    """Runs the benchmark from the command line."""
+def build_parser() -> argparse.ArgumentParser:
+    """The benchmark's own options, then one per DQNSettings field it does not fix."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--configs", nargs="+", default=list(CONFIGURATIONS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
@@ -233,33 +246,28 @@ def main() -> None:
     parser.add_argument("--cap-s", type=float, default=120.0, help="time cap per run")
     parser.add_argument("--max-steps", type=int, default=150_000, help="env-step cap per run")
     parser.add_argument("--json", type=Path, help="write the records to this file")
-    parser.add_argument(
-        "--set",
-        nargs="+",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="override DQNSettings fields, e.g. --set lr=3e-3 n_step=3 (for trying variants)",
-    )
-    args = parser.parse_args()
+    add_settings_arguments(parser, exclude=FIXED_FIELDS)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Runs the benchmark from the command line."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
     unknown = sorted(set(args.configs) - set(CONFIGURATIONS))
     if unknown:
         parser.error(f"unknown config(s) {unknown}; choose from {list(CONFIGURATIONS)}")
-
-    overrides = {}
-    for item in args.set:
-        field, _, value = item.partition("=")
-        overrides[field] = ast.literal_eval(value)
+    settings = dataclasses.replace(
+        settings_from_args(args, parser),
+        eval_every_env_steps=args.eval_every,
+        eval_episodes=EVAL_EPISODES,
+        target_return=SOLVED_RETURN,
+        max_env_steps=args.max_steps,
+    )
     records = []
     for name in args.configs:
         for seed in args.seeds:
-            record = run_once(
-                name,
-                seed,
-                eval_every=args.eval_every,
-                cap_s=args.cap_s,
-                max_steps=args.max_steps,
-                overrides=overrides,
-            )
+            record = run_once(name, dataclasses.replace(settings, seed=seed), cap_s=args.cap_s)
             print(json.dumps(record), flush=True)
             records.append(record)
     print()
