@@ -21,9 +21,10 @@ $(INSTALLED): pyproject.toml
 lab: $(INSTALLED)
 	$(BIN)/jupyter lab --notebook-dir=. --port=$(LAB_PORT) --ServerApp.open_browser=False $(LAB_ARGS)
 
-## Lint, format check, unit tests, the learning test and every notebook (fast mode).
-## pytest collects tests/, notebooks/ and solutions/ and runs the notebooks with nbval
-## (--nbval-lax, one fresh kernel of this venv per notebook): see pyproject.toml.
+## Lint, format check, docstring examples, unit tests, the learning test and every notebook
+## (fast mode). pytest collects course_utils/ (its >>> examples), tests/, notebooks/ and
+## solutions/, and runs the notebooks with nbval (--nbval-lax, one fresh kernel of this venv
+## per notebook): see pyproject.toml.
 test: $(INSTALLED)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
