@@ -7,7 +7,6 @@ in any process that can import ``course_utils``.
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Mapping
 from typing import Any
@@ -16,12 +15,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
-
-# Rendering calls pygame.init(), which also opens the sound card and the display; the course
-# never plays sound, and on headless machines (CI, containers) both print screens of errors.
-os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
-if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 ENV_ID = "CartPoleWithDict-v1"
 """Gymnasium id of the dict CartPole, with CartPole-v1's 500-step limit."""
@@ -32,11 +25,24 @@ MAX_EPISODE_STEPS = 500
 ALLOWED_CONFIG_KEYS = ("render_mode", "sutton_barto_reward")
 """Keys an ``env_config`` may hold; they are CartPole-v1's constructor arguments."""
 
-CART_X_LIMIT = 4.8
-"""Bound of the observed cart position in metres (twice the 2.4 m at which the episode ends)."""
+# Gymnasium sets the thresholds in CartPoleEnv.__init__, not on the class, and derives its
+# observation bounds from them; reading them from an instance keeps the course's equal to its.
+_GYMNASIUM_CARTPOLE = CartPoleEnv()
 
-POLE_ANGLE_LIMIT = 2 * 12 * 2 * math.pi / 360
-"""Bound of the observed pole angle in radians, about 0.418 (twice the 12 degrees that end it)."""
+CART_X_THRESHOLD: float = _GYMNASIUM_CARTPOLE.x_threshold
+"""Cart position in metres (2.4) past which the episode ends: the cart's centre hits the edge."""
+
+POLE_ANGLE_THRESHOLD: float = _GYMNASIUM_CARTPOLE.theta_threshold_radians
+"""Pole angle in radians (12 degrees, about 0.2095) past which the episode ends."""
+
+del _GYMNASIUM_CARTPOLE
+
+CART_X_LIMIT = 2 * CART_X_THRESHOLD
+"""Bound of the observed cart position, 4.8: twice the threshold, as in CartPole-v1, so the
+observation of the step that ends an episode still lies in the space."""
+
+POLE_ANGLE_LIMIT = 2 * POLE_ANGLE_THRESHOLD
+"""Bound of the observed pole angle in radians, about 0.418 (24 degrees): twice the threshold."""
 
 
 def dict_observation_space() -> spaces.Dict:
@@ -72,6 +78,37 @@ def to_dict_observation(state: np.ndarray) -> dict[str, np.ndarray]:
     """
     state = np.asarray(state, dtype=np.float32)
     return {"cart": state[0:2].copy(), "pole": state[2:4].copy()}
+
+
+OBSERVATION_KEYS: tuple[str, ...] = tuple(dict_observation_space())
+"""The observation's keys, ``("cart", "pole")``, in the space's (sorted) order, which is the
+order in which Gymnasium's ``flatten`` joins them."""
+
+SIGNAL_LABELS: dict[str, tuple[str, ...]] = {
+    "cart": ("cart position [m]", "cart velocity [m/s]"),
+    "pole": ("pole angle [rad]", "pole angular velocity [rad/s]"),
+}
+"""What each number of the observation measures, with its unit, by key and index."""
+
+TERMINATION_THRESHOLDS: dict[str, tuple[float | None, ...]] = {
+    "cart": (CART_X_THRESHOLD, None),
+    "pole": (POLE_ANGLE_THRESHOLD, None),
+}
+"""Values whose crossing (in either sign) ends an episode, by key and index; ``None``: none."""
+
+
+def headless_sdl_defaults() -> None:
+    """Points pygame (SDL) at its dummy sound driver, and its dummy video driver if no screen.
+
+    Rendering calls ``pygame.init()``, which also opens the sound card and the display; the
+    course never plays sound, and on headless machines (CI, containers) both print screens of
+    errors. Values already set in the environment are kept. Gymnasium imports pygame only
+    inside ``render()``, so calling this before the first render is early enough:
+    :meth:`CartPoleWithDict.render` does.
+    """
+    os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 
 class CartPoleWithDict(CartPoleEnv):
@@ -218,6 +255,16 @@ class CartPoleWithDict(CartPoleEnv):
             )
         state, reward, terminated, truncated, info = super().step(action)
         return to_dict_observation(state), reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """Draws the current state as CartPoleEnv does, on machines without a screen too.
+
+        Returns:
+            An RGB frame of shape ``(400, 600, 3)`` for ``render_mode="rgb_array"``; ``None``
+            for ``"human"`` (drawn in a window) and for no render mode.
+        """
+        headless_sdl_defaults()
+        return super().render()
 
 
 def register_env() -> None:

@@ -11,8 +11,8 @@ The three steps a notebook takes to show an agent at work::
     >>> path = save_gif(episode.frames, "/tmp/random_agent.gif")  # doctest: +SKIP
     >>> show_gif(path)  # the last line of a cell: displays the GIF inline  # doctest: +SKIP
 
-Rendering needs no screen: importing :mod:`course_utils.envs` (done here) points pygame at its
-dummy video and audio drivers on machines without a display.
+Rendering needs no screen: :class:`course_utils.envs.CartPoleWithDict` points pygame at its
+dummy video and audio drivers before it first draws, on machines without a display.
 """
 
 from __future__ import annotations
@@ -28,10 +28,6 @@ import gymnasium as gym
 import imageio.v3 as iio
 import numpy as np
 from PIL import Image
-
-# Imported for its side effects: it registers the course's env id and selects pygame's dummy
-# drivers on headless machines, both of which must happen before the first render.
-import course_utils.envs  # noqa: F401
 
 if TYPE_CHECKING:
     from IPython.display import Image as IPythonImage

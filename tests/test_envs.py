@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import doctest
 import math
+import os
 import re
+import subprocess
+import sys
 import warnings
 from collections.abc import Callable, Iterator
 
@@ -13,6 +16,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.wrappers import TimeLimit
+from helpers import balancing_policy
 from ray.rllib.env.env_context import EnvContext
 
 from course_utils import envs
@@ -37,15 +41,8 @@ Controller = Callable[[np.ndarray], int]
 
 
 def balancing_controller(state: np.ndarray) -> int:
-    """Pushes the cart toward the side the pole falls to; keeps CartPole up for 500 steps.
-
-    Args:
-        state: CartPole's flat ``[x, x_dot, theta, theta_dot]``.
-
-    Returns:
-        The action, 1 (push right) when the pole leans or turns right, else 0.
-    """
-    return int(state[2] + 0.5 * state[3] > 0)
+    """The shared balancing policy, on CartPole-v1's flat ``[x, x_dot, theta, theta_dot]``."""
+    return balancing_policy(to_dict_observation(state))
 
 
 def random_controller(seed: int) -> Controller:
@@ -208,6 +205,21 @@ def test_observation_space_keys_shapes_dtypes_and_bounds() -> None:
     assert CartPoleWithDict().observation_space == space
 
 
+def test_cartpole_facts_come_from_gymnasium_and_fit_the_space() -> None:
+    """The thresholds are CartPoleEnv's (2.4 m, 12 degrees), the bounds twice them, and the
+    keys, signal labels and thresholds describe every number of the space."""
+    x_threshold, angle_threshold = envs.CART_X_THRESHOLD, envs.POLE_ANGLE_THRESHOLD
+    assert x_threshold == pytest.approx(2.4)
+    assert angle_threshold == pytest.approx(math.radians(12))
+    assert (2 * x_threshold, 2 * angle_threshold) == (envs.CART_X_LIMIT, envs.POLE_ANGLE_LIMIT)
+    space = dict_observation_space()
+    assert envs.OBSERVATION_KEYS == tuple(space) == ("cart", "pole")
+    for table in (envs.SIGNAL_LABELS, envs.TERMINATION_THRESHOLDS):
+        assert tuple(table) == envs.OBSERVATION_KEYS
+        assert all(len(table[key]) == space[key].shape[0] for key in space)
+    assert envs.TERMINATION_THRESHOLDS["cart"][0] == envs.CART_X_THRESHOLD
+
+
 def test_every_observation_of_an_episode_is_in_the_space() -> None:
     """The space contains the reset observation and every step's, up to the episode's end."""
     environment = gym.make(ENV_ID)
@@ -243,6 +255,37 @@ def _assert_rgb_frame(frame: object) -> None:
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.shape[0] > 0 and frame.shape[1] > 0
     assert frame.dtype == np.uint8
     assert frame.min() < frame.max(), "the frame is blank"
+
+
+def _run_python(code: str, *hidden: str) -> subprocess.CompletedProcess:
+    """Runs ``code`` in a fresh Python whose environment lacks the variables ``hidden``."""
+    env = {k: v for k, v in os.environ.items() if k not in hidden}
+    return subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+
+
+def test_importing_the_module_leaves_os_environ_alone() -> None:
+    """Importing course_utils.envs changes no environment variable (Gymnasium's own import
+    sets PYGAME_HIDE_SUPPORT_PROMPT, so the snapshot is taken after it)."""
+    code = (
+        "import os, gymnasium; before = dict(os.environ); import course_utils.envs; "
+        "print(dict(os.environ) == before)"
+    )
+    assert _run_python(code, "SDL_AUDIODRIVER", "SDL_VIDEODRIVER").stdout.strip() == "True"
+
+
+def test_rendering_needs_no_screen_or_sound_card() -> None:
+    """With no display, the first render chooses pygame's dummy drivers and prints no errors."""
+    code = (
+        "import os, gymnasium as gym; from course_utils.envs import ENV_ID; "
+        "env = gym.make(ENV_ID, render_mode='rgb_array'); env.reset(seed=0); "
+        "print(env.render().shape, os.environ['SDL_AUDIODRIVER'], os.environ['SDL_VIDEODRIVER'])"
+    )
+    hidden = ("DISPLAY", "WAYLAND_DISPLAY", "SDL_AUDIODRIVER", "SDL_VIDEODRIVER")
+    result = _run_python(code, *hidden)
+    assert result.stdout.strip() == "(400, 600, 3) dummy dummy"
+    assert "ALSA" not in result.stderr and "error" not in result.stderr.lower(), result.stderr
 
 
 def test_rgb_array_render_headless() -> None:

@@ -9,6 +9,7 @@ import gymnasium as gym
 import imageio.v3 as iio
 import numpy as np
 import pytest
+from helpers import balancing_policy
 from PIL import Image, ImageSequence
 
 from course_utils.envs import ENV_ID, MAX_EPISODE_STEPS, CartPoleWithDict
@@ -21,13 +22,6 @@ from course_utils.rendering import (
 )
 
 FRAME_SHAPE = (400, 600, 3)  # CartPole's render size, height x width x RGB
-
-
-def balancing_policy(observation: dict[str, np.ndarray]) -> int:
-    """Pushes towards where the pole is falling, a little against the cart's drift."""
-    x, x_dot = observation["cart"]
-    theta, theta_dot = observation["pole"]
-    return int(theta + 0.5 * theta_dot + 0.05 * x + 0.1 * x_dot > 0)
 
 
 @pytest.fixture
@@ -149,8 +143,9 @@ def test_frame_every_must_be_a_positive_integer(env):
         record_episode(env, balancing_policy, frame_every=0)
 
 
-def test_rendering_needs_no_display():
-    # Importing course_utils (done above) chose pygame's dummy drivers if there is no screen.
+def test_recording_needs_no_display(env):
+    # The dict CartPole chose pygame's dummy drivers before its first frame if there is no screen.
+    record_episode(env, balancing_policy, seed=0, max_steps=1)
     assert os.environ["SDL_AUDIODRIVER"] == "dummy"
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         assert os.environ["SDL_VIDEODRIVER"] == "dummy"
