@@ -1,4 +1,4 @@
-"""Tests of course_utils.diagram: the network description and its matplotlib drawing."""
+"""Tests of the network description (course_utils.models) and its drawing (course_utils.diagram)."""
 
 from __future__ import annotations
 
@@ -8,49 +8,26 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 from matplotlib.patches import FancyBboxPatch
-from ray.rllib.algorithms.dqn import DQNConfig
-from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
-from ray.rllib.algorithms.dqn.torch.default_dqn_torch_rl_module import DefaultDQNTorchRLModule
-from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.core import DEFAULT_MODULE_ID
 from torch import nn
 
-from course_utils.diagram import (
-    count_params,
-    describe_network,
-    draw_network_diagram,
-    layer_lines,
-)
-from course_utils.envs import dict_observation_space
-from course_utils.models import DictDQNCatalog
+from course_utils.diagram import draw_network_diagram
+from course_utils.models import count_params, describe_network, layer_lines
+from course_utils.training import DQNSettings, build_config, build_module
 
-ACTIONS = gym.spaces.Discrete(2)
-
-
-def build(observation_space, catalog=DictDQNCatalog, **model_config):
-    config = DQNConfig().model_config | {
-        "branch_hiddens": [32],
-        "trunk_hiddens": [64],
-        "head_fcnet_hiddens": [],
-        **model_config,
-    }
-    return RLModuleSpec(
-        module_class=DefaultDQNTorchRLModule,
-        catalog_class=catalog,
-        observation_space=observation_space,
-        action_space=ACTIONS,
-        model_config=config,
-    ).build()
+# Explicit widths, so the counts below do not move when the course's defaults are tuned.
+WIDTHS = {"branch_hiddens": (32,), "trunk_hiddens": (64,), "head_hiddens": ()}
 
 
 @pytest.fixture(scope="module")
 def dict_module():
-    return build(dict_observation_space())
+    return build_module(DQNSettings(**WIDTHS))
 
 
 @pytest.fixture(scope="module")
 def flat_module():
-    space = gym.spaces.Box(-np.inf, np.inf, (4,), np.float32)
-    return build(space, catalog=DQNCatalog, fcnet_hiddens=[64, 64], fcnet_activation="relu")
+    # The flattened baseline gets the same widths: Linear(4 -> 2 * 32), then the trunk's 64.
+    return build_module(DQNSettings(flatten=True, **WIDTHS))
 
 
 def texts(figure: Figure) -> str:
@@ -96,7 +73,7 @@ def test_flat_module_has_one_encoder_stage(flat_module):
 
 
 def test_without_dueling_there_is_one_q_head():
-    description = describe_network(build(dict_observation_space(), dueling=False))
+    description = describe_network(build_module(DQNSettings(dueling=False, **WIDTHS)))
     assert [stage.name for stage in description.heads] == ["Q head"]
     assert description.output.layers[0] == "Q = head output"
 
@@ -108,7 +85,11 @@ def test_image_branch_is_described_with_its_convolutions():
             "speed": gym.spaces.Box(-1.0, 1.0, (1,), np.float32),
         }
     )
-    module = build(space, conv_filters=[[8, 4, 2]])
+    # An env with an image key is not registered: RLlib builds the module from given spaces.
+    config = build_config(DQNSettings(**WIDTHS))
+    config.rl_module(model_config=config.model_config | {"conv_filters": [[8, 4, 2]]})
+    spaces = {DEFAULT_MODULE_ID: (space, gym.spaces.Discrete(2))}
+    module = config.get_rl_module_spec(spaces=spaces).build()
     description = describe_network(module)
     camera = description.branches[0]
     assert camera.name == "camera branch"

@@ -22,8 +22,7 @@ from torch.overrides import TorchFunctionMode
 from torch.utils import _pytree
 
 from course_utils.checkers.base import ExerciseError, checked, describe, require
-from course_utils.diagram import count_params, describe_network
-from course_utils.models import branch_config
+from course_utils.models import branch_config, count_params, describe_network
 
 # --- Exercise 3.1: one key's branch -------------------------------------------------------
 
