@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -10,6 +13,7 @@ import pytest
 from gymnasium import spaces
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 
+from course_utils.checkers import envs as checkers_envs
 from course_utils.checkers.envs import (
     check_dict_env,
     check_observation_space,
@@ -36,13 +40,13 @@ def dict_space(cart_high=(4.8, INF), pole_high=(ANGLE, INF), dtype=np.float32, *
 
 def test_right_space_passes(capsys):
     space = dict_observation_space()
-    assert check_observation_space(space) is space
+    assert check_observation_space(space, exercise="Exercise 2.1") is space
     assert capsys.readouterr().out.startswith("Exercise 2.1: correct.")
 
 
 def test_typed_bounds_are_accepted():
     space = dict_space(pole_high=(0.418, INF))
-    assert check_observation_space(space) is space
+    assert check_observation_space(space, exercise="Exercise 2.1") is space
 
 
 @pytest.mark.parametrize(
@@ -73,7 +77,7 @@ def test_typed_bounds_are_accepted():
     ],
 )
 def test_space_mistakes_get_their_own_hint(capsys, space, message):
-    assert check_observation_space(space) == dict_observation_space()
+    assert check_observation_space(space, exercise="Exercise 2.1") == dict_observation_space()
     out = capsys.readouterr().out
     assert out.startswith("Exercise 2.1: not quite.")
     assert message in out, out
@@ -83,12 +87,12 @@ def test_asymmetric_bounds_are_caught(capsys):
     space = spaces.Dict(
         {"cart": box([0.0, -INF], [4.8, INF]), "pole": box([-ANGLE, -INF], [ANGLE, INF])}
     )
-    check_observation_space(space)
+    check_observation_space(space, exercise="Exercise 2.1")
     assert "is not symmetric" in capsys.readouterr().out
 
 
 def test_space_none_falls_back(capsys):
-    assert check_observation_space(None) == dict_observation_space()
+    assert check_observation_space(None, exercise="Exercise 2.1") == dict_observation_space()
     assert "not done yet" in capsys.readouterr().out
 
 
@@ -185,8 +189,8 @@ class Raises(GoodEnv):
 
 
 def test_right_env_class_passes(capsys):
-    assert check_dict_env(GoodEnv) is GoodEnv
-    assert check_dict_env(CartPoleWithDict) is CartPoleWithDict
+    assert check_dict_env(GoodEnv, exercise="Exercise 2.2") is GoodEnv
+    assert check_dict_env(CartPoleWithDict, exercise="Exercise 2.2") is CartPoleWithDict
     out = capsys.readouterr().out
     assert "Exercise 2.2: correct. GoodEnv returns dict observations" in out
 
@@ -197,7 +201,7 @@ def test_right_env_class_passes(capsys):
         (GoodEnv(), "You passed an environment *instance*"),
         (dict, "Expected a class derived from gymnasium.Env"),
         (NeedsArgument, "NeedsArgument() raised TypeError"),
-        (FlatSpace, "env.observation_space: this is a Box of shape (4,)"),
+        (FlatSpace, "env.observation_space: This is a Box of shape (4,)"),
         (FlatReset, "reset() returned an array of shape (4,), not a dict"),
         (NoInfo, "Gymnasium's reset returns a pair (observation, info)"),
         (WrongKeys, "observation has the keys ['angle', 'position']"),
@@ -212,14 +216,108 @@ def test_right_env_class_passes(capsys):
     ],
 )
 def test_env_mistakes_get_their_own_hint(capsys, env_class, message):
-    assert check_dict_env(env_class) is CartPoleWithDict
+    assert check_dict_env(env_class, exercise="Exercise 2.2") is CartPoleWithDict
     out = capsys.readouterr().out
     assert out.startswith("Exercise 2.2: not quite.")
     assert message in out, out
 
 
+class CountsCloses(GoodEnv):
+    closed = 0
+
+    def close(self):
+        type(self).closed += 1
+        super().close()
+
+
+class CountsClosesBadSpace(CountsCloses):
+    def __init__(self, render_mode=None):
+        super().__init__(render_mode)
+        self.observation_space = CartPoleEnv().observation_space
+
+
+class CountsClosesStepRaises(CountsCloses):
+    def step(self, action):
+        raise KeyError("oops")
+
+
+class CountsClosesFlatReset(CountsCloses):
+    def reset(self, *, seed=None, options=None):
+        return CartPoleEnv.reset(self, seed=seed, options=options)
+
+
+@pytest.fixture
+def reference_closes(monkeypatch):
+    """The checker's reference env class, counting how often an instance is closed."""
+
+    class CountingReference(CartPoleWithDict):
+        closed = 0
+
+        def close(self):
+            type(self).closed += 1
+            super().close()
+
+    monkeypatch.setattr(checkers_envs, "CartPoleWithDict", CountingReference)
+    return CountingReference
+
+
+@pytest.mark.parametrize(
+    ("env_class", "right"),
+    [
+        (CountsCloses, True),
+        (CountsClosesBadSpace, False),  # wrong before the first reset
+        (CountsClosesFlatReset, False),  # wrong at the first reset
+        (CountsClosesStepRaises, False),  # wrong at the first step
+    ],
+)
+def test_both_envs_are_closed_however_the_check_ends(capsys, reference_closes, env_class, right):
+    env_class.closed = 0
+    check_dict_env(env_class, exercise="Exercise 2.2")
+    assert ("Exercise 2.2: correct." in capsys.readouterr().out) is right
+    assert env_class.closed == 1
+    assert reference_closes.closed == 1
+
+
+LEARNER_RENDERS_AFTER_THE_CHECK = """
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+from course_utils.checkers.envs import check_dict_env
+from course_utils.envs import dict_observation_space, to_dict_observation
+
+class Mine(CartPoleEnv):
+    def __init__(self, render_mode=None):
+        super().__init__(render_mode=render_mode)
+        self.observation_space = dict_observation_space()
+    def reset(self, *, seed=None, options=None):
+        state, info = super().reset(seed=seed, options=options)
+        return to_dict_observation(state), info
+    def step(self, action):
+        state, *rest = super().step(action)
+        return to_dict_observation(state), *rest
+
+Mine = check_dict_env(Mine, exercise="Exercise 2.2")
+env = Mine(render_mode="rgb_array")
+env.reset(seed=0)
+print(env.render().shape)
+"""
+
+
+def test_the_learners_class_renders_headless_after_the_check():
+    # Notebook 02 renders the learner's own CartPoleEnv subclass before any course env.
+    hidden = ("DISPLAY", "WAYLAND_DISPLAY", "SDL_AUDIODRIVER", "SDL_VIDEODRIVER")
+    env = {key: value for key, value in os.environ.items() if key not in hidden}
+    result = subprocess.run(
+        [sys.executable, "-c", LEARNER_RENDERS_AFTER_THE_CHECK],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    )
+    assert result.stdout.splitlines()[-1] == "(400, 600, 3)"
+    assert "ALSA" not in result.stderr and "error" not in result.stderr.lower(), result.stderr
+
+
 def test_env_none_falls_back(capsys):
-    assert check_dict_env(None) is CartPoleWithDict
+    assert check_dict_env(None, exercise="Exercise 2.2") is CartPoleWithDict
     assert "not done yet" in capsys.readouterr().out
 
 
@@ -242,7 +340,7 @@ def registered():
 
 def test_right_registration_passes(capsys, registered):
     env_id = registered("TestDictCartPole-v0", entry_point=GoodEnv, max_episode_steps=500)
-    assert check_registration(env_id) == env_id
+    assert check_registration(env_id, exercise="Exercise 2.3") == env_id
     assert "Exercise 2.3: correct. 'TestDictCartPole-v0' makes a dict CartPole" in (
         capsys.readouterr().out
     )
@@ -259,7 +357,7 @@ def test_right_registration_passes(capsys, registered):
 )
 def test_registration_mistakes_get_their_own_hint(capsys, registered, kwargs, message):
     env_id = registered("TestDictCartPoleBad-v0", **kwargs)
-    assert check_registration(env_id) == ENV_ID
+    assert check_registration(env_id, exercise="Exercise 2.3") == ENV_ID
     out = capsys.readouterr().out
     assert out.startswith("Exercise 2.3: not quite.")
     assert message in out, out
@@ -274,10 +372,21 @@ def test_registration_mistakes_get_their_own_hint(capsys, registered, kwargs, me
     ],
 )
 def test_registration_answers_that_are_not_a_new_id(capsys, answer, message):
-    assert check_registration(answer) == ENV_ID
+    assert check_registration(answer, exercise="Exercise 2.3") == ENV_ID
     assert message in capsys.readouterr().out
 
 
+@pytest.mark.parametrize(
+    ("entry_point", "right"), [(CountsCloses, True), (CountsClosesFlatReset, False)]
+)
+def test_registration_check_closes_the_env_it_makes(capsys, registered, entry_point, right):
+    entry_point.closed = 0
+    env_id = registered("TestClosesDictCartPole-v0", entry_point=entry_point, max_episode_steps=500)
+    check_registration(env_id, exercise="Exercise 2.3")
+    assert ("Exercise 2.3: correct." in capsys.readouterr().out) is right
+    assert entry_point.closed == 1
+
+
 def test_registration_none_falls_back(capsys):
-    assert check_registration(None) == ENV_ID
+    assert check_registration(None, exercise="Exercise 2.3") == ENV_ID
     assert "not done yet" in capsys.readouterr().out

@@ -2,13 +2,9 @@
 
 from __future__ import annotations
 
-import gymnasium as gym
 import pytest
 import torch
-from ray.rllib.algorithms.dqn import DQNConfig
-from ray.rllib.algorithms.dqn.torch.default_dqn_torch_rl_module import DefaultDQNTorchRLModule
 from ray.rllib.core.models.configs import CNNEncoderConfig, MLPEncoderConfig
-from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from torch import nn
 
 from course_utils.checkers.models import (
@@ -18,7 +14,7 @@ from course_utils.checkers.models import (
     check_parameter_count,
 )
 from course_utils.envs import dict_observation_space
-from course_utils.models import DictDQNCatalog
+from course_utils.training import DQNSettings, build_module
 
 SPACE = dict_observation_space()
 FALLBACK = "The notebook goes on with the reference solution"
@@ -42,7 +38,9 @@ def branch(**overrides) -> MLPEncoderConfig:
 
 
 def check_branch(answer, capsys):
-    result = check_branch_config(answer, observation_space=SPACE, key="pole", width=16)
+    result = check_branch_config(
+        answer, observation_space=SPACE, key="pole", width=16, exercise="Exercise 3.1"
+    )
     return result, printed(capsys)
 
 
@@ -154,7 +152,9 @@ class WantsFlatTensor(FlattensFirst):
 
 
 def check_encoder(answer, capsys):
-    return check_dict_encoder(answer, observation_space=SPACE, latent_dim=16), printed(capsys)
+    return check_dict_encoder(
+        answer, observation_space=SPACE, latent_dim=16, exercise="Exercise 3.2"
+    ), printed(capsys)
 
 
 def test_encoder_right_answer_passes(capsys):
@@ -208,18 +208,8 @@ def test_encoder_tracker_does_not_flag_views_of_one_key(capsys):
 
 @pytest.fixture(scope="module")
 def rl_module():
-    model_config = DQNConfig().model_config | {
-        "branch_hiddens": [32],
-        "trunk_hiddens": [64],
-        "head_fcnet_hiddens": [],
-    }
-    return RLModuleSpec(
-        module_class=DefaultDQNTorchRLModule,
-        catalog_class=DictDQNCatalog,
-        observation_space=SPACE,
-        action_space=gym.spaces.Discrete(2),
-        model_config=model_config,
-    ).build()
+    # Explicit widths, so the count below does not move when the course's defaults are tuned.
+    return build_module(DQNSettings(branch_hiddens=(32,), trunk_hiddens=(64,), head_hiddens=()))
 
 
 # 2 branches of Linear(2 -> 32), trunk Linear(64 -> 64), A head Linear(64 -> 2), V Linear(64 -> 1)
@@ -227,12 +217,12 @@ TOTAL = 2 * (2 * 32 + 32) + (64 * 64 + 64) + (64 * 2 + 2) + (64 + 1)
 
 
 def test_count_right_answer_passes(rl_module, capsys):
-    assert check_parameter_count(TOTAL, rl_module=rl_module) == TOTAL
+    assert check_parameter_count(TOTAL, rl_module=rl_module, exercise="Exercise 3.3") == TOTAL
     assert printed(capsys) == "Exercise 3.3: correct. 4,547 trainable parameters.\n"
 
 
 def test_count_none_falls_back(rl_module, capsys):
-    assert check_parameter_count(None, rl_module=rl_module) == TOTAL
+    assert check_parameter_count(None, rl_module=rl_module, exercise="Exercise 3.3") == TOTAL
     assert "not done yet" in printed(capsys)
 
 
@@ -247,7 +237,7 @@ def test_count_none_falls_back(rl_module, capsys):
     ],
 )
 def test_count_mistakes_get_their_message(rl_module, answer, message, capsys):
-    assert check_parameter_count(answer, rl_module=rl_module) == TOTAL
+    assert check_parameter_count(answer, rl_module=rl_module, exercise="Exercise 3.3") == TOTAL
     out = printed(capsys)
     assert "Exercise 3.3: not quite." in out and message in out
 
@@ -255,5 +245,8 @@ def test_count_mistakes_get_their_message(rl_module, answer, message, capsys):
 def test_count_accepts_numpy_integers(rl_module, capsys):
     import numpy as np
 
-    assert check_parameter_count(np.int64(TOTAL), rl_module=rl_module) == TOTAL
+    assert (
+        check_parameter_count(np.int64(TOTAL), rl_module=rl_module, exercise="Exercise 3.3")
+        == TOTAL
+    )
     assert "correct" in printed(capsys)

@@ -22,7 +22,7 @@ SPACE = dict_observation_space()
 def test_sensor_space_flatdim_is_what_the_checker_expects(capsys):
     right = utils.flatdim(sensor_space())
     assert right == 23
-    assert check_flatdim(right) == right
+    assert check_flatdim(right, exercise="Exercise 1.1") == right
     assert capsys.readouterr().out.startswith("Exercise 1.1: correct. flatdim is 23")
 
 
@@ -40,13 +40,13 @@ def test_sensor_space_flatdim_is_what_the_checker_expects(capsys):
     ],
 )
 def test_flatdim_mistakes_get_their_own_hint(capsys, answer, message):
-    assert check_flatdim(answer) == 23
+    assert check_flatdim(answer, exercise="Exercise 1.1") == 23
     out = capsys.readouterr().out
     assert out.startswith("Exercise 1.1: not quite.") and message in out
 
 
 def test_flatdim_none_falls_back(capsys):
-    assert check_flatdim(None) == 23
+    assert check_flatdim(None, exercise="Exercise 1.1") == 23
     assert "not done yet" in capsys.readouterr().out
 
 
@@ -64,7 +64,7 @@ def test_references_match_gymnasium():
 
 
 def test_right_flatten_passes(capsys):
-    assert check_flatten_function(good_flatten) is good_flatten
+    assert check_flatten_function(good_flatten, exercise="Exercise 1.2") is good_flatten
     assert "Exercise 1.2: correct." in capsys.readouterr().out
 
 
@@ -84,7 +84,7 @@ def test_right_flatten_passes(capsys):
     ],
 )
 def test_flatten_mistakes_get_their_own_hint(capsys, function, message):
-    assert check_flatten_function(function) is reference_flatten
+    assert check_flatten_function(function, exercise="Exercise 1.2") is reference_flatten
     out = capsys.readouterr().out
     assert out.startswith("Exercise 1.2: not quite.") and message in out
 
@@ -94,7 +94,7 @@ def test_flatten_that_mutates_its_input_is_caught(capsys):
         obs["cart"] *= 0
         return good_flatten(obs)
 
-    assert check_flatten_function(mutating) is reference_flatten
+    assert check_flatten_function(mutating, exercise="Exercise 1.2") is reference_flatten
     assert "changed the observation passed to it" in capsys.readouterr().out
 
 
@@ -104,9 +104,12 @@ def good_unflatten(flat):
 
 
 def test_right_unflatten_passes(capsys):
-    assert check_unflatten_function(good_unflatten) is good_unflatten
+    assert check_unflatten_function(good_unflatten, exercise="Exercise 1.3") is good_unflatten
     assert "Exercise 1.3: correct." in capsys.readouterr().out
-    assert check_unflatten_function(reference_unflatten) is reference_unflatten
+    assert (
+        check_unflatten_function(reference_unflatten, exercise="Exercise 1.3")
+        is reference_unflatten
+    )
 
 
 @pytest.mark.parametrize(
@@ -127,12 +130,12 @@ def test_right_unflatten_passes(capsys):
     ],
 )
 def test_unflatten_mistakes_get_their_own_hint(capsys, function, message):
-    assert check_unflatten_function(function) is reference_unflatten
+    assert check_unflatten_function(function, exercise="Exercise 1.3") is reference_unflatten
     out = capsys.readouterr().out
     assert out.startswith("Exercise 1.3: not quite.") and message in out
 
 
 def test_none_falls_back_for_both(capsys):
-    assert check_flatten_function(None) is reference_flatten
-    assert check_unflatten_function(None) is reference_unflatten
+    assert check_flatten_function(None, exercise="Exercise 1.2") is reference_flatten
+    assert check_unflatten_function(None, exercise="Exercise 1.3") is reference_unflatten
     assert capsys.readouterr().out.count("not done yet") == 2

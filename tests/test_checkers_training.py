@@ -46,7 +46,7 @@ def test_epsilon_right_answers_pass(capsys):
         [(0, 1.0), (5_000, 0.2), (10_000, 0.02)],
         [[0, 1.0], [1, 0.03]],
     ):
-        assert check_epsilon_schedule(answer, settings=SETTINGS) is answer
+        assert check_epsilon_schedule(answer, settings=SETTINGS, exercise="Exercise 4.1") is answer
         assert printed(capsys).startswith("Exercise 4.1: correct. starts fully random")
 
 
@@ -54,12 +54,15 @@ def test_epsilon_reference_meets_the_constraints_in_any_budget(capsys):
     for budget in (1_500, 60_000):
         settings = DQNSettings(max_env_steps=budget)
         reference = reference_epsilon_schedule(settings)
-        assert check_epsilon_schedule(reference, settings=settings) is reference
+        assert (
+            check_epsilon_schedule(reference, settings=settings, exercise="Exercise 4.1")
+            is reference
+        )
         assert "correct" in printed(capsys)
 
 
 def test_epsilon_none_falls_back(capsys):
-    result = check_epsilon_schedule(None, settings=SETTINGS)
+    result = check_epsilon_schedule(None, settings=SETTINGS, exercise="Exercise 4.1")
     assert result == [(0, 1.0), (10_000, EPSILON_TARGET)]
     assert "not done yet" in printed(capsys)
 
@@ -79,7 +82,7 @@ def test_epsilon_none_falls_back(capsys):
     ],
 )
 def test_epsilon_mistakes_get_their_message(answer, message, capsys):
-    result = check_epsilon_schedule(answer, settings=SETTINGS)
+    result = check_epsilon_schedule(answer, settings=SETTINGS, exercise="Exercise 4.1")
     out = printed(capsys)
     assert "Exercise 4.1: not quite." in out and message in out and FALLBACK in out
     assert result == reference_epsilon_schedule(SETTINGS)
@@ -94,7 +97,7 @@ def test_updates_match_rllib():
 
 
 def test_updates_right_answer_passes(capsys):
-    assert check_updates_per_training_step(8, settings=SETTINGS) == 8
+    assert check_updates_per_training_step(8, settings=SETTINGS, exercise="Exercise 4.2") == 8
     assert printed(capsys) == (
         "Exercise 4.2: correct. 8 updates of 128 transitions after every 64 sampled: "
         "16 trained per transition sampled.\n"
@@ -102,7 +105,7 @@ def test_updates_right_answer_passes(capsys):
 
 
 def test_updates_none_falls_back(capsys):
-    assert check_updates_per_training_step(None, settings=SETTINGS) == 8
+    assert check_updates_per_training_step(None, settings=SETTINGS, exercise="Exercise 4.2") == 8
     assert "not done yet" in printed(capsys)
 
 
@@ -117,7 +120,7 @@ def test_updates_none_falls_back(capsys):
     ],
 )
 def test_updates_mistakes_get_their_message(answer, message, capsys):
-    assert check_updates_per_training_step(answer, settings=SETTINGS) == 8
+    assert check_updates_per_training_step(answer, settings=SETTINGS, exercise="Exercise 4.2") == 8
     out = printed(capsys)
     assert "Exercise 4.2: not quite." in out and message in out
 
@@ -134,14 +137,14 @@ def test_updates_reject_settings_below_the_native_ratio():
 
 def test_greedy_right_answers_pass(capsys):
     for answer in (lambda q: q.argmax(axis=-1), lambda q: np.argmax(q, axis=1).tolist()):
-        assert check_greedy_actions(answer) is answer
+        assert check_greedy_actions(answer, exercise="Exercise 4.3") is answer
         assert printed(capsys) == (
             "Exercise 4.3: correct. one integer action per row, the one with the highest Q-value.\n"
         )
 
 
 def test_greedy_none_falls_back_to_argmax(capsys):
-    greedy = check_greedy_actions(None)
+    greedy = check_greedy_actions(None, exercise="Exercise 4.3")
     assert greedy(np.array([[0.0, 1.0], [2.0, 1.0]])).tolist() == [1, 0]
     assert "not done yet" in printed(capsys)
 
@@ -160,7 +163,7 @@ def test_greedy_none_falls_back_to_argmax(capsys):
     ],
 )
 def test_greedy_mistakes_get_their_message(answer, message, capsys):
-    greedy = check_greedy_actions(answer)
+    greedy = check_greedy_actions(answer, exercise="Exercise 4.3")
     out = printed(capsys)
     assert "Exercise 4.3: not quite." in out and message in out
     assert greedy is not answer

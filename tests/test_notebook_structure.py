@@ -203,6 +203,23 @@ def test_every_exercise_has_a_solution_block(path):
         )
 
 
+@pytest.mark.parametrize("path", all_paths, ids=_ids(all_paths))
+def test_every_exercise_is_checked_once_under_its_own_name(path):
+    notebook = _read(path)
+    headings = [h for h in _headings(notebook) if h.startswith("### Exercise")]
+    exercises = [re.match(r"^### (Exercise \d+\.\d+):", h).group(1) for h in headings]
+    code = "\n".join(cell.source for cell in notebook.cells if cell.cell_type == "code")
+    imported = re.findall(r"^from course_utils\.checkers\.\w+ import (.+)$", code, re.MULTILINE)
+    checkers = [name for names in imported for name in re.findall(r"\bcheck_\w+", names)]
+    call_pattern = r"\b(?:{})\((?:[^()]|\([^()]*\))*\)".format("|".join(checkers))
+    calls = re.findall(call_pattern, code) if checkers else []
+    named = [re.search(r'exercise="([^"]+)"', call) for call in calls]
+    assert all(named), f"checker calls that do not name their exercise: {calls}"
+    assert [match.group(1) for match in named] == exercises, (
+        "each exercise heading needs one checker call naming it, in the same order"
+    )
+
+
 @pytest.mark.parametrize("path", solution_paths, ids=_ids(solution_paths))
 def test_student_and_solution_have_the_same_headings(path):
     twin = NOTEBOOKS / path.name

@@ -28,7 +28,12 @@ from course_utils.models import branch_config, count_params, describe_network
 
 
 def check_branch_config(
-    answer: ModelConfig | None, *, observation_space: spaces.Dict, key: str, width: int
+    answer: ModelConfig | None,
+    *,
+    exercise: str,
+    observation_space: spaces.Dict,
+    key: str,
+    width: int,
 ) -> ModelConfig:
     """Exercise 3.1: an RLlib ``MLPEncoderConfig`` for the branch of one observation key.
 
@@ -38,6 +43,7 @@ def check_branch_config(
 
     Args:
         answer: The learner's config, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 3.1"``.
         observation_space: The ``Dict`` observation space.
         key: The observation key whose branch is asked, e.g. ``"pole"`` (a 1-D Box).
         width: Features the branch must output.
@@ -115,7 +121,7 @@ def check_branch_config(
         )
 
     return checked(
-        "Exercise 3.1",
+        exercise,
         answer,
         check,
         lambda: branch_config(key, space, {"branch_hiddens": [width]}),
@@ -221,7 +227,7 @@ def _run(encoder: nn.Module, observations: dict[str, torch.Tensor]) -> torch.Ten
 
 
 def check_dict_encoder(
-    answer: nn.Module | None, *, observation_space: spaces.Dict, latent_dim: int
+    answer: nn.Module | None, *, exercise: str, observation_space: spaces.Dict, latent_dim: int
 ) -> nn.Module:
     """Exercise 3.2: a PyTorch module that encodes a dict observation key by key.
 
@@ -230,6 +236,12 @@ def check_dict_encoder(
     on its own observation only; every key influences the output (its gradient is not zero);
     and it does not flatten first (no torch op receives the raw inputs of two keys: the
     concatenation must join *encoded* features).
+
+    Args:
+        answer: The learner's module (an instance), or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 3.2"``.
+        observation_space: The ``Dict`` observation space the module encodes.
+        latent_dim: Features the module must output per observation.
 
     Returns:
         The answer (in eval mode) if right, else a :class:`ReferencePerKeyEncoder`.
@@ -305,7 +317,7 @@ def check_dict_encoder(
         )
 
     result = checked(
-        "Exercise 3.2",
+        exercise,
         answer,
         check,
         lambda: ReferencePerKeyEncoder(observation_space, latent_dim=latent_dim),
@@ -316,11 +328,16 @@ def check_dict_encoder(
 # --- Exercise 3.3: counting parameters --------------------------------------------------------
 
 
-def check_parameter_count(answer: int | None, *, rl_module: nn.Module) -> int:
+def check_parameter_count(answer: int | None, *, exercise: str, rl_module: nn.Module) -> int:
     """Exercise 3.3: the trainable parameters of a DQN RLModule, counted from its layer sizes.
 
     Recognises the usual slips (weights without biases, a forgotten value head, counting the
     target network too) and says which.
+
+    Args:
+        answer: The learner's count, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 3.3"``.
+        rl_module: The DQN RLModule whose online network is counted.
 
     Returns:
         The answer if right, else the true count.
@@ -361,4 +378,4 @@ def check_parameter_count(answer: int | None, *, rl_module: nn.Module) -> int:
         )
         return f"{total:,} trainable parameters."
 
-    return checked("Exercise 3.3", answer, check, lambda: total)
+    return checked(exercise, answer, check, lambda: total)

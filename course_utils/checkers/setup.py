@@ -10,16 +10,22 @@ from course_utils.checkers.base import ExerciseError, checked, describe, require
 from course_utils.doctor import pinned_requirements
 
 
-def check_pinned_version(
-    answer: Any, package: str = "gymnasium", exercise: str = "Exercise 0.1"
-) -> str:
+def check_pinned_version(answer: Any, *, exercise: str, package: str = "gymnasium") -> str:
     """Checks the installed version of ``package`` that the learner read, e.g. ``"1.2.2"``.
 
     The answer must be the version string exactly as ``importlib.metadata.version`` gives
     it, and it must equal the course's pin in ``pyproject.toml``.
 
+    Args:
+        answer: The version the learner read, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 0.1"``.
+        package: The pinned package whose version is asked.
+
     Returns:
         The answer if right, otherwise the installed version.
+
+    Raises:
+        ValueError: If the course does not pin ``package``.
     """
     pins = pinned_requirements()
     if package not in pins:
@@ -67,11 +73,15 @@ def check_pinned_version(
     return checked(exercise, answer, check, lambda: metadata.version(package))
 
 
-def check_ray_cpus(answer: Any, exercise: str = "Exercise 0.2") -> float:
+def check_ray_cpus(answer: Any, *, exercise: str) -> float:
     """Checks the CPU count a learner read from a one-core Ray session, and that Ray stopped.
 
     The answer is the number of CPUs Ray reported inside ``with ray_session(num_cpus=1) as
     resources:``, i.e. ``resources["CPU"]`` (1.0). Ray must be shut down again afterwards.
+
+    Args:
+        answer: The CPU count the learner read, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 0.2"``.
 
     Returns:
         The answer if right, otherwise the CPU count of a one-core session run here.

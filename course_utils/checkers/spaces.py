@@ -12,10 +12,7 @@ from gymnasium import spaces
 from gymnasium.spaces import utils
 
 from course_utils.checkers.base import ExerciseError, checked, describe, require
-from course_utils.envs import dict_observation_space
-
-CARTPOLE_KEYS = ("cart", "pole")
-"""The keys of the dict CartPole's observation, in the order flatten uses (sorted)."""
+from course_utils.envs import OBSERVATION_KEYS, dict_observation_space
 
 
 def sensor_space() -> spaces.Dict:
@@ -36,8 +33,12 @@ def sensor_space() -> spaces.Dict:
     )
 
 
-def check_flatdim(answer: Any, exercise: str = "Exercise 1.1") -> int:
+def check_flatdim(answer: Any, *, exercise: str) -> int:
     """Checks a predicted ``flatdim(sensor_space())`` and explains the usual miscounts.
+
+    Args:
+        answer: The learner's prediction, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 1.1"``.
 
     Returns:
         The answer if right, otherwise the true flat size.
@@ -106,12 +107,16 @@ def _test_observations() -> list[dict[str, np.ndarray]]:
     return observations + reordered
 
 
-def check_flatten_function(answer: Any, exercise: str = "Exercise 1.2") -> Callable:
+def check_flatten_function(answer: Any, *, exercise: str) -> Callable:
     """Checks a learner's ``flatten(observation) -> np.ndarray`` for the dict CartPole.
 
     It must give exactly what ``gymnasium.spaces.utils.flatten(space, observation)`` gives:
     a float32 array of shape ``(4,)``, the keys in the space's order (``cart`` then ``pole``)
     whatever the order of the observation dict, without changing the observation.
+
+    Args:
+        answer: The learner's function, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 1.2"``.
 
     Returns:
         The answer if right, otherwise :func:`reference_flatten`.
@@ -136,7 +141,7 @@ def check_flatten_function(answer: Any, exercise: str = "Exercise 1.2") -> Calla
                 ) from error
             expected = reference_flatten(observation)
             require(
-                all(np.array_equal(observation[k], original[k]) for k in CARTPOLE_KEYS),
+                all(np.array_equal(observation[k], original[k]) for k in OBSERVATION_KEYS),
                 "Your function changed the observation passed to it. Hint: build a new array "
                 "(np.concatenate does) instead of writing into obs['cart'] or obs['pole'].",
             )
@@ -196,11 +201,15 @@ def check_flatten_function(answer: Any, exercise: str = "Exercise 1.2") -> Calla
     return checked(exercise, answer, check, lambda: reference_flatten)
 
 
-def check_unflatten_function(answer: Any, exercise: str = "Exercise 1.3") -> Callable:
+def check_unflatten_function(answer: Any, *, exercise: str) -> Callable:
     """Checks a learner's ``unflatten(flat) -> dict`` for the dict CartPole.
 
     It must invert the flattening: ``{"cart": flat[0:2], "pole": flat[2:4]}`` as float32
     arrays of shape ``(2,)``, equal to ``gymnasium.spaces.utils.unflatten(space, flat)``.
+
+    Args:
+        answer: The learner's function, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 1.3"``.
 
     Returns:
         The answer if right, otherwise :func:`reference_unflatten`.
@@ -233,11 +242,11 @@ def check_unflatten_function(answer: Any, exercise: str = "Exercise 1.3") -> Cal
                 "{'cart': ..., 'pole': ...}.",
             )
             require(
-                set(result) == set(CARTPOLE_KEYS),
+                set(result) == set(OBSERVATION_KEYS),
                 f"Your dict has the keys {sorted(result)}, the observation has "
-                f"{list(CARTPOLE_KEYS)}. Hint: use exactly the space's key names.",
+                f"{list(OBSERVATION_KEYS)}. Hint: use exactly the space's key names.",
             )
-            for key in CARTPOLE_KEYS:
+            for key in OBSERVATION_KEYS:
                 part = result[key]
                 require(
                     isinstance(part, np.ndarray) and part.shape == (2,),
@@ -251,7 +260,7 @@ def check_unflatten_function(answer: Any, exercise: str = "Exercise 1.3") -> Cal
                     "'cart' and 'pole' are swapped. The flat vector starts with the cart "
                     "(keys in sorted order). Hint: 'cart' is flat[0:2], 'pole' is flat[2:4]."
                 )
-            for key in CARTPOLE_KEYS:
+            for key in OBSERVATION_KEYS:
                 require(
                     np.array_equal(result[key], observation[key]),
                     f"For the vector {flat}, result[{key!r}] is {result[key]} but should be "

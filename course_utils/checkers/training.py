@@ -48,7 +48,9 @@ def reference_epsilon_schedule(settings: DQNSettings) -> list[tuple[int, float]]
     return [(0, 1.0), (decay_end, EPSILON_TARGET)]
 
 
-def check_epsilon_schedule(answer: Any, *, settings: DQNSettings) -> list[tuple[int, float]]:
+def check_epsilon_schedule(
+    answer: Any, *, exercise: str, settings: DQNSettings
+) -> list[tuple[int, float]]:
     """Exercise 4.1: an epsilon schedule in RLlib's format that meets three constraints.
 
     The schedule is a list of ``(env_step, epsilon)`` pairs (RLlib interpolates linearly and
@@ -56,6 +58,11 @@ def check_epsilon_schedule(answer: Any, *, settings: DQNSettings) -> list[tuple[
     down to at most :data:`EPSILON_TARGET` by ``DECAY_FRACTION * settings.max_env_steps``, and
     never go below :data:`EPSILON_FLOOR`. The values are computed by RLlib's own
     ``Scheduler``, so a schedule RLlib would reject is rejected here too.
+
+    Args:
+        answer: The learner's schedule, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.1"``.
+        settings: The run's settings; the deadline is a share of their ``max_env_steps``.
 
     Returns:
         The answer if right, else :func:`reference_epsilon_schedule`.
@@ -127,7 +134,7 @@ def check_epsilon_schedule(answer: Any, *, settings: DQNSettings) -> list[tuple[
             f"and never drops below {EPSILON_FLOOR}."
         )
 
-    return checked("Exercise 4.1", answer, check, lambda: reference_epsilon_schedule(settings))
+    return checked(exercise, answer, check, lambda: reference_epsilon_schedule(settings))
 
 
 # --- Exercise 4.2: updates per training step -------------------------------------------------
@@ -159,8 +166,13 @@ def sampled_per_round(settings: DQNSettings) -> int:
     return settings.rollout_fragment_length * settings.num_envs_per_env_runner * runners
 
 
-def check_updates_per_training_step(answer: Any, *, settings: DQNSettings) -> int:
+def check_updates_per_training_step(answer: Any, *, exercise: str, settings: DQNSettings) -> int:
     """Exercise 4.2: the learner updates per DQN training step implied by the settings.
+
+    Args:
+        answer: The learner's count, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.2"``.
+        settings: The run's settings, from which RLlib computes the count.
 
     Returns:
         The answer if right, else the count RLlib computes.
@@ -206,7 +218,7 @@ def check_updates_per_training_step(answer: Any, *, settings: DQNSettings) -> in
             f"{expected * batch // per_round} trained per transition sampled."
         )
 
-    result = checked("Exercise 4.2", answer, check, lambda: expected)
+    result = checked(exercise, answer, check, lambda: expected)
     return int(result)
 
 
@@ -218,13 +230,17 @@ def _reference_greedy(q_values: np.ndarray) -> np.ndarray:
 
 
 def check_greedy_actions(
-    answer: Callable[[np.ndarray], Any] | None,
+    answer: Callable[[np.ndarray], Any] | None, *, exercise: str
 ) -> Callable[[np.ndarray], np.ndarray]:
     """Exercise 4.3: a function from Q-values of shape ``(batch, actions)`` to greedy actions.
 
     Tries the function on crafted batches (2 and 3 actions, a batch of one, negative
     Q-values) and names the usual slips: the wrong axis, argmin, returning the values
     instead of the actions, floats instead of integers.
+
+    Args:
+        answer: The learner's function, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.3"``.
 
     Returns:
         The answer if right, else ``lambda q: q.argmax(axis=-1)``.
@@ -284,4 +300,4 @@ def check_greedy_actions(
             )
         return "one integer action per row, the one with the highest Q-value."
 
-    return checked("Exercise 4.3", answer, check, lambda: _reference_greedy)
+    return checked(exercise, answer, check, lambda: _reference_greedy)
