@@ -1,4 +1,4 @@
-"""Figures of the course: learning curves, comparisons of runs, the signals of an episode.
+"""Figures of the course: learning curves (live ones too), comparisons of seeds, signals.
 
 Every function returns a matplotlib ``Figure`` and never calls ``plt.show()``. In a notebook,
 make the call the last line of a cell (or pass the figure to ``IPython.display.display``) and
@@ -6,57 +6,30 @@ the figure appears once; ``fig.savefig(path)`` writes it to a file anywhere. The
 closed in pyplot as soon as they are drawn, so they are not shown a second time at the end of
 the cell, and a live learning curve redrawn every iteration does not pile up open figures.
 
-Backend: in a Jupyter kernel matplotlib's own choice (the inline backend) is kept. Elsewhere,
-if nothing has chosen a backend yet (neither ``MPLBACKEND`` nor ``matplotlib.use``), this
-module selects ``Agg``, which draws without a screen, so scripts and CI never need a display.
+No backend is chosen here: in a Jupyter kernel matplotlib draws inline, and elsewhere without
+a screen it falls back to ``Agg`` by itself, so scripts and CI need no display.
+
+A history is what :func:`course_utils.training.train` returns as ``result.history``: a
+DataFrame with one row per training iteration (``env_steps``, ``episode_return_mean``,
+``eval_return_mean``, ...), NaN where an iteration has no value (no evaluation, say).
 """
 
 from __future__ import annotations
 
-import os
-import sys
+import time
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from course_utils.envs import CART_X_LIMIT, POLE_ANGLE_LIMIT
+from course_utils.envs import SIGNAL_LABELS, TERMINATION_THRESHOLDS
 
-
-def _select_headless_backend_if_unset() -> None:
-    # A Jupyter kernel sets MPLBACKEND to its inline backend; replacing it would stop figures
-    # from showing in the notebook, so only a process that chose nothing gets Agg. Importing
-    # pyplot does not choose a backend yet (the first figure does), so this may run after it.
-    if "ipykernel" in sys.modules or os.environ.get("MPLBACKEND"):
-        return
-    if matplotlib.get_backend(auto_select=False) is None:
-        matplotlib.use("Agg")
-
-
-_select_headless_backend_if_unset()
-
-History = pd.DataFrame | Sequence[Mapping[str, Any]] | Mapping[str, Sequence[Any]]
-"""One run's training history, one row per training iteration: a DataFrame, a list of dicts
-(nested dicts such as raw RLlib results become ``"outer/inner"`` columns), or a dict of
-columns."""
-
-CARTPOLE_SIGNAL_LABELS: dict[str, list[str]] = {
-    "cart": ["cart position [m]", "cart velocity [m/s]"],
-    "pole": ["pole angle [rad]", "pole angular velocity [rad/s]"],
-}
-"""Axis labels of the dict CartPole's four signals, by observation key and index."""
-
-CARTPOLE_TERMINATION_THRESHOLDS: dict[str, list[float | None]] = {
-    # The observation space is twice as wide as the region in which the episode goes on.
-    "cart": [CART_X_LIMIT / 2, None],  # 2.4 m: the cart's centre reaches the edge
-    "pole": [POLE_ANGLE_LIMIT / 2, None],  # 0.2095 rad = 12 degrees: the pole has fallen
-}
-"""Values whose crossing (in either sign) ends a CartPole episode; ``None``: no limit."""
+if TYPE_CHECKING:
+    from IPython.display import DisplayHandle
 
 MAX_SIGNALS_PER_KEY = 8
 """More numbers than this under one key (an image, say) would give a wall of tiny plots."""
@@ -64,21 +37,20 @@ MAX_SIGNALS_PER_KEY = 8
 TARGET_LINE_LABEL = "target"
 EVALUATION_LABEL = "greedy evaluation"
 THRESHOLD_LABEL = "episode ends"
+LIVE_CURVE_PLACEHOLDER = "*The learning curve appears after the first iteration.*"
+"""What a :class:`LiveCurve` shows in a notebook until the first iteration has finished."""
 
 _AXIS_LABELS = {
     "env_steps": "environment steps",
-    "num_env_steps_sampled_lifetime": "environment steps",
-    "training_iteration": "training iteration",
     "iteration": "training iteration",
     "time_s": "time [s]",
-    "time_total_s": "time [s]",
     "episode_return_mean": "mean episode return",
     "eval_return_mean": "greedy evaluation return",
 }
 
 
 def plot_learning_curve(
-    history: History,
+    history: pd.DataFrame,
     *,
     x: str = "env_steps",
     y: str = "episode_return_mean",
@@ -90,7 +62,7 @@ def plot_learning_curve(
     """Plots one run's training return against ``x``, with evaluations and the target.
 
     Args:
-        history: The run's history, one row per training iteration (see :data:`History`).
+        history: The run's history, one row per training iteration, e.g. ``train(...).history``.
         x: Column for the horizontal axis.
         y: Column of the training return, drawn as a line; rows where it is NaN (no episode
             finished yet) are skipped.
@@ -105,11 +77,11 @@ def plot_learning_curve(
         The figure that holds the plot.
 
     Raises:
+        TypeError: If ``history`` is not a DataFrame.
         ValueError: If ``history`` is empty or lacks ``x`` or ``y``; the message lists the
             columns it has.
     """
-    frame = _history_frame(history)
-    _require_columns(frame, [x, y])
+    frame = _checked_history(history, [x, y])
     figure, ax = _figure_and_axes(ax, figsize=(7.0, 4.0))
 
     training = _numeric_points(frame, x, y)
@@ -130,59 +102,114 @@ def plot_learning_curve(
 
 
 def plot_comparison(
-    curves: Mapping[str, History | Sequence[History]],
+    histories: Mapping[str, Sequence[pd.DataFrame]],
     *,
     x: str = "env_steps",
-    y: str = "episode_return_mean",
-    target: float | None = 475.0,
-    ax: Axes | None = None,
-    title: str | None = "Comparison",
+    y: str = "eval_return_mean",
+    target: float | None = None,
 ) -> Figure:
-    """Plots several runs on one axes, one colour and legend entry per label.
+    """Compares setups trained with several seeds: per label, the median run and its spread.
 
-    A label maps to one run's history, or to a list of histories (the same setup trained
-    with different seeds): those are drawn as their mean with a band from their minimum to
-    their maximum. Runs whose ``x`` values differ are interpolated onto the ``x`` values of
-    all of them, within the range that every run covers.
+    Each label's runs (one history per seed) are interpolated onto one grid of ``x`` values:
+    all ``x`` values of that label's runs, from where the last run starts. A run that stopped
+    early (it solved and ``train`` ended it, or its budget was smaller) keeps its last value to
+    the end of the grid, as its final policy does. Per label the plot shows the median over
+    the runs as a line and the interquartile range (25th to 75th percentile, the middle half
+    of the runs) as a band; one outlying seed moves neither.
 
     Args:
-        curves: Label to a history or a list of histories, e.g.
-            ``{"dict observation": dict_runs, "flattened": flat_runs}``.
+        histories: Label to that setup's histories, e.g.
+            ``{"dict": [run.history for run in dict_runs], "flattened": [...]}``.
         x: Column for the horizontal axis.
-        y: Column to compare; NaN rows are skipped.
+        y: Column to compare; rows where it is NaN (iterations without an evaluation) are
+            skipped.
         target: Return that counts as solved, drawn as a dashed line; ``None`` for none.
-        ax: Axes to draw on; by default a new figure.
-        title: Title of the axes; ``None`` for none.
 
     Returns:
         The figure that holds the plot.
 
     Raises:
-        ValueError: If ``curves`` or a label's runs are empty, a history lacks ``x`` or ``y``
-            (the message lists the columns it has), or a label's runs share no ``x`` range.
-        TypeError: If a value is neither a history nor a list of histories.
+        TypeError: If a label's runs are not a list of DataFrames.
+        ValueError: If ``histories`` or a label's runs are empty, or a history lacks ``x`` or
+            ``y`` or has no numbers in them; the message names the label and the columns.
     """
-    if not curves:
+    if not histories:
         raise ValueError(
-            "plot_comparison needs at least one curve, e.g. {'dict': history_a, 'flat': history_b}."
+            "plot_comparison got no runs. Pass label -> histories, e.g. "
+            "{'dict': [history_seed0, history_seed1], 'flattened': [...]}."
         )
-    figure, ax = _figure_and_axes(ax, figsize=(7.0, 4.0))
-    for index, (label, value) in enumerate(curves.items()):
+    figure, ax = _figure_and_axes(None, figsize=(7.0, 4.0))
+    for index, (label, runs) in enumerate(histories.items()):
+        grid, values = _runs_on_one_grid(label, runs, x, y)
         color = f"C{index % 10}"
-        runs = [_numeric_points(_checked(run, [x, y], label), x, y) for run in _runs_of(value)]
-        if len(runs) == 1:
-            ax.plot(runs[0][x], runs[0][y], color=color, label=label)
-            continue
-        grid, values = _align_runs(runs, x, y, label)
-        ax.fill_between(grid, values.min(axis=0), values.max(axis=0), color=color, alpha=0.2)
+        low, median, high = np.percentile(values, [25, 50, 75], axis=0)
+        ax.fill_between(grid, low, high, color=color, alpha=0.2, linewidth=0)
+        count = f"{len(runs)} runs" if len(runs) != 1 else "1 run"
         ax.plot(
             grid,
-            values.mean(axis=0),
+            median,
             color=color,
-            label=f"{label} (mean of {len(runs)} runs, band: min to max)",
+            label=f"{label} (median of {count}, band: 25th-75th percentile)",
         )
-    _finish_return_axes(ax, x=x, target=target, title=title, ylabel=_axis_label(y))
+    _finish_return_axes(ax, x=x, target=target, title=None, ylabel=_axis_label(y))
     return figure
+
+
+class LiveCurve:
+    """A learning curve redrawn in place while training runs, like d2l's ``Animator``.
+
+    Pass it as ``train``'s ``on_iteration``: after every iteration it gets the history so far
+    and redraws :func:`plot_learning_curve` in one notebook output, replaced each time (not
+    appended), at most every ``every_s`` seconds so drawing costs little training time::
+
+        live_curve = LiveCurve(target=475)
+        result = train(settings, on_iteration=live_curve)
+        live_curve.update(result.history)  # the final curve, whenever the last redraw was
+
+    In a Jupyter kernel the output appears where the ``LiveCurve`` is created, with a
+    placeholder until the first iteration. Elsewhere (a script, a terminal) nothing is shown;
+    the latest figure is kept in :attr:`figure`, e.g. to save it.
+
+    Attributes:
+        target: Return that counts as solved, drawn as a dashed line; ``None`` for none.
+        every_s: Least number of seconds between two redraws.
+        figure: The latest figure drawn, ``None`` before the first.
+    """
+
+    def __init__(self, *, target: float | None = None, every_s: float = 3.0) -> None:
+        """Creates the curve and, in a Jupyter kernel, its output with a placeholder.
+
+        Args:
+            target: Return that counts as solved, drawn as a dashed line; ``None`` for none.
+            every_s: Least number of seconds between two redraws, at least 0.
+
+        Raises:
+            ValueError: If ``every_s`` is negative.
+        """
+        if not every_s >= 0:
+            raise ValueError(f"every_s must be a number of seconds >= 0, got {every_s!r}.")
+        self.target = target
+        self.every_s = every_s
+        self.figure: Figure | None = None
+        self._last_draw: float | None = None
+        self._handle = _notebook_output(LIVE_CURVE_PLACEHOLDER)
+
+    def __call__(self, history: pd.DataFrame) -> None:
+        """Redraws with ``history`` if ``every_s`` seconds have passed since the last redraw."""
+        if self._last_draw is None or time.monotonic() - self._last_draw >= self.every_s:
+            self.update(history)
+
+    def update(self, history: pd.DataFrame) -> None:
+        """Redraws with ``history`` now, e.g. once more with the full history after training.
+
+        Raises:
+            TypeError: If ``history`` is not a DataFrame.
+            ValueError: If ``history`` is empty or lacks the plotted columns.
+        """
+        self.figure = plot_learning_curve(history, target=self.target)
+        if self._handle is not None:
+            self._handle.update(self.figure)
+        self._last_draw = time.monotonic()
 
 
 def plot_signals(
@@ -206,11 +233,11 @@ def plot_signals(
         dt: Seconds between observations (0.02 for CartPole) for a time axis in seconds;
             ``None`` to count steps instead.
         labels: Y-axis labels by key, one per index, e.g. ``{"cart": ["x [m]", "v [m/s]"]}``;
-            they override :data:`CARTPOLE_SIGNAL_LABELS`. Other signals are labelled
-            ``key[index]``.
+            they override :data:`course_utils.envs.SIGNAL_LABELS`. Other signals are
+            labelled ``key[index]``.
         thresholds: Limits by key, one per index (``None``: no limit), drawn at plus and
-            minus the value. By default :data:`CARTPOLE_TERMINATION_THRESHOLDS`; ``{}`` draws
-            none.
+            minus the value. By default :data:`course_utils.envs.TERMINATION_THRESHOLDS`;
+            ``{}`` draws none.
         keys: Keys to plot, in this order; by default all keys of the first observation.
         title: Title of the figure; ``None`` for none.
 
@@ -230,8 +257,8 @@ def plot_signals(
     if dt is not None and not dt > 0:
         raise ValueError(f"dt must be a positive number of seconds or None, got {dt!r}.")
     signals = _signals_by_key(observations, keys)
-    label_table = {**CARTPOLE_SIGNAL_LABELS, **(labels or {})}
-    limit_table = CARTPOLE_TERMINATION_THRESHOLDS if thresholds is None else thresholds
+    label_table = {**SIGNAL_LABELS, **(labels or {})}
+    limit_table = TERMINATION_THRESHOLDS if thresholds is None else thresholds
     user_tables = {"labels": labels or {}, "thresholds": thresholds or {}}
     for key, values in signals.items():
         for table_name, table in user_tables.items():
@@ -292,40 +319,39 @@ def plot_signals(
     return figure
 
 
-def _history_frame(history: History) -> pd.DataFrame:
-    if isinstance(history, pd.DataFrame):
-        frame = history
-    elif isinstance(history, Mapping):
-        frame = pd.DataFrame(dict(history))
-    elif isinstance(history, Sequence) and all(isinstance(row, Mapping) for row in history):
-        # json_normalize flattens nested results ({"env_runners": {...}}) into "a/b" columns.
-        frame = pd.json_normalize(list(history), sep="/")
-    else:
+def _notebook_output(placeholder: str) -> DisplayHandle | None:
+    """Displays ``placeholder`` (Markdown) in a Jupyter kernel; returns the handle to replace it.
+
+    Returns ``None`` outside a kernel: a script or a terminal IPython has no output to update.
+    """
+    # Imported here, not at the top, so that scripts and Ray workers never load IPython.
+    from IPython import get_ipython
+    from IPython.display import Markdown, display
+
+    if getattr(get_ipython(), "kernel", None) is None:
+        return None
+    return display(Markdown(placeholder), display_id=True)
+
+
+def _checked_history(
+    history: Any, columns: Sequence[str], label: str | None = None
+) -> pd.DataFrame:
+    """Returns ``history`` if it is a non-empty DataFrame with ``columns``, else raises."""
+    where = "The history" if label is None else f"A history of {label!r}"
+    if not isinstance(history, pd.DataFrame):
         raise TypeError(
-            "A history is a pandas DataFrame, a list of dicts (one per training iteration) or "
-            f"a dict of columns; got {type(history).__name__}."
+            f"{where} is a {type(history).__name__}; expected a pandas DataFrame with one row "
+            "per training iteration, such as train(...).history."
         )
-    if frame.empty:
-        raise ValueError(
-            "The history is empty: it needs at least one row (one training iteration)."
-        )
-    return frame
-
-
-def _require_columns(frame: pd.DataFrame, columns: Sequence[str], run: str | None = None) -> None:
-    missing = [column for column in columns if column not in frame.columns]
+    if history.empty:
+        raise ValueError(f"{where} is empty: it needs at least one row (one training iteration).")
+    missing = [column for column in columns if column not in history.columns]
     if missing:
-        where = "The history" if run is None else f"The history of {run!r}"
         raise ValueError(
-            f"{where} has no column(s) {missing}. Available columns: {list(frame.columns)}. "
+            f"{where} has no column(s) {missing}. Available columns: {list(history.columns)}. "
             "Pass x=... and y=... to plot other columns."
         )
-
-
-def _checked(history: History, columns: Sequence[str], run: str) -> pd.DataFrame:
-    frame = _history_frame(history)
-    _require_columns(frame, columns, run)
-    return frame
+    return history
 
 
 def _numeric_points(frame: pd.DataFrame, x: str, y: str) -> pd.DataFrame:
@@ -334,42 +360,33 @@ def _numeric_points(frame: pd.DataFrame, x: str, y: str) -> pd.DataFrame:
     return points.sort_values(x)
 
 
-def _runs_of(value: History | Sequence[History]) -> list[History]:
-    """Tells one history (a DataFrame, a dict, a list of dicts) from a list of histories."""
-    if isinstance(value, pd.DataFrame | Mapping):
-        return [value]
-    if isinstance(value, Sequence) and not isinstance(value, str):
-        if len(value) == 0:
-            raise ValueError("A label's list of runs is empty; give at least one history.")
-        if all(isinstance(item, Mapping) for item in value):
-            return [value]  # the rows of a single run
-        if all(isinstance(item, pd.DataFrame | Sequence) for item in value):
-            return list(value)
-    raise TypeError(
-        "Each curve is a history (DataFrame or list of dicts) or a list of histories, got "
-        f"{type(value).__name__}."
-    )
-
-
-def _align_runs(
-    runs: Sequence[pd.DataFrame], x: str, y: str, label: str
+def _runs_on_one_grid(
+    label: str, runs: Sequence[pd.DataFrame], x: str, y: str
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Returns shared x values and each run's y at them, shape ``(len(runs), len(x))``."""
-    if any(len(run) == 0 for run in runs):
-        raise ValueError(f"A run of {label!r} has no rows with numbers in {x!r} and {y!r}.")
-    xs = [run[x].to_numpy(dtype=float) for run in runs]
-    if all(np.array_equal(xs[0], other) for other in xs[1:]):
-        return xs[0], np.stack([run[y].to_numpy(dtype=float) for run in runs])
-    start, stop = max(values[0] for values in xs), min(values[-1] for values in xs)
-    if start > stop:
-        raise ValueError(
-            f"The runs of {label!r} share no range of {x!r} (one ends before another starts), "
-            "so no mean can be drawn."
+    """Returns a label's grid of ``x`` values and each run's ``y`` on it, ``(runs, grid)``."""
+    if isinstance(runs, pd.DataFrame) or not isinstance(runs, Sequence):
+        raise TypeError(
+            f"The runs of {label!r} are a {type(runs).__name__}; expected a list of DataFrames, "
+            "one per seed, e.g. [run.history for run in runs] (a single run: [history])."
         )
+    if len(runs) == 0:
+        raise ValueError(f"The runs of {label!r} are an empty list; give at least one history.")
+    points = [_numeric_points(_checked_history(run, [x, y], label), x, y) for run in runs]
+    if any(len(run) == 0 for run in points):
+        raise ValueError(
+            f"A history of {label!r} has no row with numbers in both {x!r} and {y!r} (no "
+            "evaluation yet?); leave that run out or train it longer."
+        )
+    xs = [run[x].to_numpy(dtype=float) for run in points]
+    start = max(run_x[0] for run_x in xs)
     grid = np.unique(np.concatenate(xs))
-    grid = grid[(grid >= start) & (grid <= stop)]
+    grid = grid[grid >= start]
+    # np.interp holds a run's last value beyond its last x: a run that stopped stays put.
     values = np.stack(
-        [np.interp(grid, xs[i], run[y].to_numpy(dtype=float)) for i, run in enumerate(runs)]
+        [
+            np.interp(grid, run_x, run[y].to_numpy(dtype=float))
+            for run_x, run in zip(xs, points, strict=True)
+        ]
     )
     return grid, values
 

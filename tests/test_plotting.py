@@ -1,4 +1,4 @@
-"""Tests of course_utils.plotting: learning curves, comparisons, episode signals."""
+"""Tests of course_utils.plotting: learning curves (live too), comparisons, episode signals."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import os
 import re
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import matplotlib
 import matplotlib.pyplot as plt
@@ -16,9 +17,11 @@ import pytest
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 
+from course_utils.envs import SIGNAL_LABELS
 from course_utils.plotting import (
-    CARTPOLE_SIGNAL_LABELS,
     EVALUATION_LABEL,
+    LIVE_CURVE_PLACEHOLDER,
+    LiveCurve,
     plot_comparison,
     plot_learning_curve,
     plot_signals,
@@ -29,17 +32,25 @@ NAN = math.nan
 
 def make_history(
     returns: list[float], *, every: int = 3, steps_per_iteration: int = 1000
-) -> list[dict[str, float]]:
-    """One row per iteration; an evaluation every ``every`` iterations, NaN in between."""
-    return [
-        {
-            "training_iteration": i + 1,
-            "env_steps": (i + 1) * steps_per_iteration,
-            "episode_return_mean": value,
-            "eval_return_mean": value + 10 if (i + 1) % every == 0 else NAN,
-        }
-        for i, value in enumerate(returns)
-    ]
+) -> pd.DataFrame:
+    """Like train's history: one row per iteration, an evaluation every ``every`` of them."""
+    return pd.DataFrame(
+        [
+            {
+                "iteration": i + 1,
+                "env_steps": (i + 1) * steps_per_iteration,
+                "episode_return_mean": value,
+                "eval_return_mean": value + 10 if (i + 1) % every == 0 else NAN,
+            }
+            for i, value in enumerate(returns)
+        ]
+    )
+
+
+def evaluations(returns: list[float], *, steps_per_iteration: int = 1000) -> pd.DataFrame:
+    """A history whose every iteration has a greedy evaluation, ``eval_return_mean``."""
+    history = make_history(returns, every=1, steps_per_iteration=steps_per_iteration)
+    return history.assign(eval_return_mean=returns)
 
 
 HISTORY = make_history([NAN, 20.0, 35.0, 80.0, 150.0, 260.0, 400.0, 480.0, 500.0, 500.0])
@@ -81,9 +92,7 @@ def test_learning_curve_draws_training_evaluation_and_target():
     assert list(training.get_xdata())[:2] == [2000, 3000]
 
     evaluation = lines[EVALUATION_LABEL]
-    expected = [
-        row["eval_return_mean"] for row in HISTORY if not math.isnan(row["eval_return_mean"])
-    ]
+    expected = HISTORY["eval_return_mean"].dropna().tolist()
     assert len(evaluation.get_xdata()) == len(expected) == 3
     assert list(evaluation.get_ydata()) == expected
     assert evaluation.get_linestyle() == "None" and evaluation.get_marker() == "o"
@@ -98,18 +107,9 @@ def test_learning_curve_draws_training_evaluation_and_target():
     assert len(legend_texts(ax)) == 3
 
 
-def test_learning_curve_from_a_dataframe_matches_the_list_of_dicts():
-    from_rows = plot_learning_curve(HISTORY).axes[0].get_lines()
-    from_frame = plot_learning_curve(pd.DataFrame(HISTORY)).axes[0].get_lines()
-
-    assert len(from_rows) == len(from_frame) == 3
-    for a, b in zip(from_rows, from_frame, strict=True):
-        np.testing.assert_array_equal(a.get_ydata(), b.get_ydata())
-
-
 def test_learning_curve_without_evaluations_or_target():
-    no_eval_column = [{k: v for k, v in row.items() if k != "eval_return_mean"} for row in HISTORY]
-    all_nan = [{**row, "eval_return_mean": NAN} for row in HISTORY]
+    no_eval_column = HISTORY.drop(columns="eval_return_mean")
+    all_nan = HISTORY.assign(eval_return_mean=NAN)
 
     for history in (no_eval_column, all_nan):
         labels = set(lines_by_label(plot_learning_curve(history).axes[0]))
@@ -121,29 +121,16 @@ def test_learning_curve_without_evaluations_or_target():
 
 
 def test_learning_curve_other_columns():
-    figure = plot_learning_curve(HISTORY, x="training_iteration", target=200.0)
+    figure = plot_learning_curve(HISTORY, x="iteration", target=200.0)
     ax = figure.axes[0]
 
     assert ax.get_xlabel() == "training iteration"
     assert list(lines_by_label(ax)["target (200)"].get_ydata()) == [200.0, 200.0]
 
 
-def test_learning_curve_of_nested_rllib_results():
-    results = [
-        {"num_env_steps_sampled_lifetime": 1000 * i, "env_runners": {"episode_return_mean": r}}
-        for i, r in enumerate([10.0, 30.0, 90.0], start=1)
-    ]
-    figure = plot_learning_curve(
-        results, x="num_env_steps_sampled_lifetime", y="env_runners/episode_return_mean"
-    )
-
-    training = figure.axes[0].get_lines()[0]
-    assert list(training.get_ydata()) == [10.0, 30.0, 90.0]
-
-
 def test_missing_columns_are_named_with_the_available_ones():
     expected = (
-        "The history has no column(s) ['reward']. Available columns: ['training_iteration', "
+        "The history has no column(s) ['reward']. Available columns: ['iteration', "
         "'env_steps', 'episode_return_mean', 'eval_return_mean']."
     )
     with pytest.raises(ValueError, match=re.escape(expected)):
@@ -152,7 +139,14 @@ def test_missing_columns_are_named_with_the_available_ones():
 
 def test_empty_history_is_refused():
     with pytest.raises(ValueError, match=r"history is empty"):
-        plot_learning_curve([])
+        plot_learning_curve(pd.DataFrame())
+
+
+def test_a_history_that_is_not_a_dataframe_is_refused_with_the_fix():
+    with pytest.raises(
+        TypeError, match=r"is a list; expected a pandas DataFrame .*train\(\.\.\.\)"
+    ):
+        plot_learning_curve(HISTORY.to_dict("records"))
 
 
 def test_learning_curve_on_given_axes_uses_their_figure():
@@ -176,81 +170,191 @@ def test_figures_are_not_left_open_in_pyplot():
     assert plt.get_fignums() == before
 
 
-def test_headless_backend_only_when_none_was_chosen():
-    if not os.environ.get("MPLBACKEND"):
-        assert matplotlib.get_backend().lower() == "agg"
-    # A backend chosen before the import is kept, as in a Jupyter kernel.
+def _run_python(code: str, **env_overrides: str) -> str:
+    """Runs ``code`` in a fresh Python with no display and no chosen backend; returns stdout."""
+    hidden = ("MPLBACKEND", "DISPLAY", "WAYLAND_DISPLAY")
+    env = {k: v for k, v in os.environ.items() if k not in hidden} | env_overrides
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    return result.stdout.strip()
+
+
+def test_importing_plotting_chooses_no_backend():
+    code = (
+        "import matplotlib; import course_utils.plotting; "
+        "print(matplotlib.get_backend(auto_select=False))"
+    )
+    assert _run_python(code) == "None"
+
+
+def test_without_a_display_figures_are_drawn_headless(tmp_path):
+    # What scripts and CI rely on: matplotlib falls back to Agg by itself, no setup needed.
+    path = tmp_path / "curve.png"
+    code = (
+        "import matplotlib, pandas as pd; from course_utils.plotting import plot_learning_curve; "
+        "history = pd.DataFrame({'env_steps': [1, 2], 'episode_return_mean': [3.0, 4.0]}); "
+        f"plot_learning_curve(history).savefig({str(path)!r}); print(matplotlib.get_backend())"
+    )
+    assert _run_python(code).lower() == "agg"
+    assert path.stat().st_size > 0
+
+
+def test_a_backend_chosen_before_the_import_is_kept():
     code = (
         "import matplotlib; matplotlib.use('svg'); import course_utils.plotting; "
         "print(matplotlib.get_backend())"
     )
-    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
-    result = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
-    )
-    assert result.stdout.strip() == "svg"
+    assert _run_python(code) == "svg"
 
 
 # plot_comparison
 
 
-def test_comparison_of_single_runs():
-    curves = {
-        "dict observation": HISTORY,
-        "flattened": pd.DataFrame(make_history([10.0, 50.0, 120.0, 300.0])),
-    }
-    ax = plot_comparison(curves).axes[0]
+SEEDS = [
+    evaluations([10.0, 100.0, 300.0]),
+    evaluations([20.0, 200.0, 400.0]),
+    evaluations([30.0, 150.0, 500.0]),
+    evaluations([40.0, 120.0, 350.0]),
+    evaluations([50.0, 250.0, 450.0]),
+]
 
-    assert legend_texts(ax) == ["dict observation", "flattened", "target (475)"]
+
+def bands(ax) -> list[PolyCollection]:
+    return [c for c in ax.collections if isinstance(c, PolyCollection)]
+
+
+def test_comparison_draws_the_median_and_the_interquartile_band_per_label():
+    flat = [evaluations([5.0, 50.0, 90.0]), evaluations([15.0, 60.0, 80.0])]
+    ax = plot_comparison({"dict": SEEDS, "flattened": flat}, target=475.0).axes[0]
+
+    dict_label = "dict (median of 5 runs, band: 25th-75th percentile)"
+    flat_label = "flattened (median of 2 runs, band: 25th-75th percentile)"
+    assert legend_texts(ax) == [dict_label, flat_label, "target (475)"]
     lines = lines_by_label(ax)
-    assert len(lines["flattened"].get_xdata()) == 4
-    assert lines["dict observation"].get_color() != lines["flattened"].get_color()
-    assert ax.get_ylabel() == "mean episode return"
-    assert not [c for c in ax.collections if isinstance(c, PolyCollection)]
+    np.testing.assert_allclose(lines[dict_label].get_xdata(), [1000, 2000, 3000])
+    np.testing.assert_allclose(lines[dict_label].get_ydata(), [30.0, 150.0, 400.0])
+    np.testing.assert_allclose(lines[flat_label].get_ydata(), [10.0, 55.0, 85.0])
+    assert lines[dict_label].get_color() != lines[flat_label].get_color()
+    dict_band = bands(ax)[0].get_paths()[0].vertices[:, 1]
+    # Interquartile range of each step: [20, 40], [120, 200], [350, 450].
+    assert dict_band.min() == pytest.approx(20.0) and dict_band.max() == pytest.approx(450.0)
+    assert len(bands(ax)) == 2
+    assert ax.get_xlabel() == "environment steps"
+    assert ax.get_ylabel() == "greedy evaluation return"
 
 
-def test_comparison_of_seeds_draws_mean_and_min_max_band():
-    seeds = [
-        make_history([10.0, 100.0, 300.0]),
-        make_history([20.0, 200.0, 400.0]),
-        make_history([30.0, 150.0, 500.0]),
-    ]
-    ax = plot_comparison({"dict": seeds, "flat": make_history([5.0, 50.0, 90.0])}).axes[0]
+def test_comparison_skips_iterations_without_an_evaluation():
+    ax = plot_comparison({"one seed": [HISTORY]}).axes[0]
 
-    label = "dict (mean of 3 runs, band: min to max)"
-    assert legend_texts(ax) == [label, "flat", "target (475)"]
-    mean_line = lines_by_label(ax)[label]
-    np.testing.assert_allclose(mean_line.get_ydata(), [20.0, 150.0, 400.0])
-    bands = [c for c in ax.collections if isinstance(c, PolyCollection)]
-    assert len(bands) == 1
-    band_y = bands[0].get_paths()[0].vertices[:, 1]
-    assert band_y.min() == pytest.approx(10.0) and band_y.max() == pytest.approx(500.0)
+    line = ax.get_lines()[0]
+    assert legend_texts(ax) == ["one seed (median of 1 run, band: 25th-75th percentile)"]
+    np.testing.assert_allclose(line.get_xdata(), [3000, 6000, 9000])
+    np.testing.assert_allclose(line.get_ydata(), HISTORY["eval_return_mean"].dropna())
 
 
-def test_comparison_interpolates_runs_with_different_steps():
-    first = make_history([0.0, 100.0, 200.0], steps_per_iteration=1000)  # 1000 .. 3000
-    second = make_history([0.0, 150.0, 300.0, 450.0], steps_per_iteration=750)  # 750 .. 3000
-    ax = plot_comparison({"seeds": [first, second]}, target=None).axes[0]
+def test_comparison_interpolates_onto_one_grid_and_holds_a_finished_run():
+    first = evaluations([0.0, 100.0, 200.0], steps_per_iteration=1000)  # 1000 .. 3000
+    second = evaluations([0.0, 150.0, 300.0, 450.0], steps_per_iteration=750)  # 750 .. 3000
+    solved_early = evaluations([100.0, 480.0])  # 1000 .. 2000, then train stopped it
+    ax = plot_comparison({"seeds": [first, second, solved_early]}).axes[0]
 
-    mean_line = ax.get_lines()[0]
-    x = np.asarray(mean_line.get_xdata())
-    assert x.min() == 1000 and x.max() == 3000  # only where both runs have data
-    np.testing.assert_allclose(mean_line.get_ydata()[x == 3000], [(200.0 + 450.0) / 2])
+    median = ax.get_lines()[0]
+    x = np.asarray(median.get_xdata())
+    np.testing.assert_array_equal(x, [1000, 1500, 2000, 2250, 3000])  # from the last start
+    # At 3000: first 200, second 450, solved_early still 480 -> median 450.
+    np.testing.assert_allclose(np.asarray(median.get_ydata())[x == 3000], [450.0])
+    # At 1500: first 50, second 150 (a point of its own), solved_early 290 (interpolated).
+    np.testing.assert_allclose(np.asarray(median.get_ydata())[x == 1500], [150.0])
 
 
-def test_comparison_errors_name_the_run_and_columns():
-    with pytest.raises(ValueError, match=r"at least one curve"):
+def test_comparison_errors_say_what_is_wrong_and_the_fix():
+    with pytest.raises(ValueError, match=r"got no runs"):
         plot_comparison({})
-    with pytest.raises(ValueError, match=re.escape("The history of 'flat' has no column(s) ['x']")):
-        plot_comparison({"dict": pd.DataFrame(HISTORY).assign(x=1), "flat": HISTORY}, x="x")
-    with pytest.raises(ValueError, match=r"list of runs is empty"):
+    with pytest.raises(ValueError, match=re.escape("A history of 'flat' has no column(s) ['x']")):
+        plot_comparison({"dict": [HISTORY.assign(x=1)], "flat": [HISTORY]}, x="x")
+    with pytest.raises(ValueError, match=r"'dict' are an empty list"):
         plot_comparison({"dict": []})
-    with pytest.raises(TypeError, match=r"got int"):
-        plot_comparison({"dict": 3})
-    early = make_history([1.0, 2.0])
-    late = [{**row, "env_steps": row["env_steps"] + 10_000} for row in early]
-    with pytest.raises(ValueError, match=r"share no range of 'env_steps'"):
-        plot_comparison({"dict": [early, late]})
+    with pytest.raises(TypeError, match=r"'dict' are a DataFrame; expected a list .*\[history\]"):
+        plot_comparison({"dict": HISTORY})
+    with pytest.raises(TypeError, match=r"A history of 'dict' is a dict"):
+        plot_comparison({"dict": [HISTORY.to_dict()]})
+    with pytest.raises(ValueError, match=r"no row with numbers in both 'env_steps' and"):
+        plot_comparison({"dict": [HISTORY.assign(eval_return_mean=NAN)]})
+
+
+# LiveCurve
+
+
+class FakeHandle:
+    """Stands in for IPython's DisplayHandle: records what each update showed."""
+
+    def __init__(self, shown: object) -> None:
+        self.shown = [shown]
+
+    def update(self, shown: object) -> None:
+        self.shown.append(shown)
+
+
+@pytest.fixture
+def notebook(monkeypatch) -> list[FakeHandle]:
+    """Makes LiveCurve believe it runs in a Jupyter kernel; yields the handles it displays."""
+    import IPython
+    import IPython.display
+
+    handles: list[FakeHandle] = []
+
+    def display(obj, *, display_id):
+        assert display_id is True
+        handles.append(FakeHandle(obj))
+        return handles[-1]
+
+    monkeypatch.setattr(IPython, "get_ipython", lambda: SimpleNamespace(kernel=object()))
+    monkeypatch.setattr(IPython.display, "display", display)
+    return handles
+
+
+def test_live_curve_in_a_notebook_updates_one_output_in_place(notebook):
+    curve = LiveCurve(target=475, every_s=0)
+
+    assert len(notebook) == 1 and notebook[0].shown[0].data == LIVE_CURVE_PLACEHOLDER
+    curve(HISTORY.iloc[:3])
+    curve(HISTORY)
+    assert len(notebook) == 1  # one output, replaced: no figure appended per iteration
+    shown = notebook[0].shown[1:]
+    assert len(shown) == 2 and all(isinstance(figure, Figure) for figure in shown)
+    assert shown[-1] is curve.figure
+    lines = lines_by_label(curve.figure.axes[0])
+    assert "target (475)" in lines
+    assert len(lines["training (mean episode return)"].get_xdata()) == 9
+
+
+def test_live_curve_redraws_at_most_every_every_s(notebook):
+    curve = LiveCurve(every_s=3600)
+
+    curve(HISTORY.iloc[:2])  # the first iteration is always drawn
+    first = curve.figure
+    curve(HISTORY)
+    assert curve.figure is first and len(notebook[0].shown) == 2
+    curve.update(HISTORY)  # the final curve after training, whatever the time
+    assert curve.figure is not first and len(notebook[0].shown) == 3
+
+
+def test_live_curve_outside_a_notebook_shows_nothing_and_keeps_the_figure(capsys):
+    before = plt.get_fignums()
+    curve = LiveCurve(target=200.0, every_s=0)
+    assert curve.figure is None
+    curve(HISTORY)
+
+    assert isinstance(curve.figure, Figure)
+    assert "target (200)" in lines_by_label(curve.figure.axes[0])
+    assert capsys.readouterr().out == ""
+    assert plt.get_fignums() == before
+
+
+def test_live_curve_refuses_a_negative_interval():
+    with pytest.raises(ValueError, match=r"every_s must be a number of seconds >= 0, got -1"):
+        LiveCurve(every_s=-1)
 
 
 # plot_signals
@@ -309,7 +413,7 @@ def test_signals_layout_follows_the_keys_and_vector_lengths():
 def test_signals_of_chosen_keys_and_without_thresholds():
     figure = plot_signals(cartpole_observations(), keys=["pole"], thresholds={})
 
-    assert [ax.get_ylabel() for ax in figure.axes] == CARTPOLE_SIGNAL_LABELS["pole"]
+    assert [ax.get_ylabel() for ax in figure.axes] == list(SIGNAL_LABELS["pole"])
     assert all(len(ax.get_lines()) == 1 for ax in figure.axes)
 
 
