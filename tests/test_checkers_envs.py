@@ -6,6 +6,7 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -278,39 +279,19 @@ def test_both_envs_are_closed_however_the_check_ends(capsys, reference_closes, e
     assert reference_closes.closed == 1
 
 
-LEARNER_RENDERS_AFTER_THE_CHECK = """
-from gymnasium.envs.classic_control.cartpole import CartPoleEnv
-from course_utils.checkers.envs import check_dict_env
-from course_utils.envs import dict_observation_space, to_dict_observation
-
-class Mine(CartPoleEnv):
-    def __init__(self, render_mode=None):
-        super().__init__(render_mode=render_mode)
-        self.observation_space = dict_observation_space()
-    def reset(self, *, seed=None, options=None):
-        state, info = super().reset(seed=seed, options=options)
-        return to_dict_observation(state), info
-    def step(self, action):
-        state, *rest = super().step(action)
-        return to_dict_observation(state), *rest
-
-Mine = check_dict_env(Mine, exercise="Exercise 2.2")
-env = Mine(render_mode="rgb_array")
-env.reset(seed=0)
-print(env.render().shape)
-"""
-
-
 def test_the_learners_class_renders_headless_after_the_check():
     # Notebook 02 renders the learner's own CartPoleEnv subclass before any course env.
+    code = (
+        "from course_utils.checkers.envs import check_dict_env; "
+        "from test_checkers_envs import GoodEnv; "
+        "env = check_dict_env(GoodEnv, exercise='Exercise 2.2')(render_mode='rgb_array'); "
+        "env.reset(seed=0); print(env.render().shape)"
+    )
     hidden = ("DISPLAY", "WAYLAND_DISPLAY", "SDL_AUDIODRIVER", "SDL_VIDEODRIVER")
     env = {key: value for key, value in os.environ.items() if key not in hidden}
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).parent), env.get("PYTHONPATH", "")])
     result = subprocess.run(
-        [sys.executable, "-c", LEARNER_RENDERS_AFTER_THE_CHECK],
-        capture_output=True,
-        text=True,
-        env=env,
-        check=True,
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
     )
     assert result.stdout.splitlines()[-1] == "(400, 600, 3)"
     assert "ALSA" not in result.stderr and "error" not in result.stderr.lower(), result.stderr
