@@ -275,6 +275,7 @@ def add_settings_arguments(
         exclude: Fields the caller sets itself and does not offer, e.g. the benchmark's seed.
 
     Raises:
+        ValueError: If ``exclude`` names something that is not a field.
         TypeError: If a field's annotation has no command-line form.
 
     Example:
@@ -284,6 +285,13 @@ def add_settings_arguments(
         >>> settings.lr, settings.flatten
         (0.0003, True)
     """
+    fields = dataclasses.fields(DQNSettings)
+    unknown = sorted(set(exclude) - {field.name for field in fields})
+    if unknown:
+        raise ValueError(
+            f"exclude names {unknown}, which are not DQNSettings fields; "
+            f"the fields are {[field.name for field in fields]}."
+        )
     docs = setting_docs()
     annotations = get_type_hints(DQNSettings)
     group = parser.add_argument_group(
@@ -291,7 +299,7 @@ def add_settings_arguments(
         f"Every field of DQNSettings; those not given keep the course default ({FAST_ENV_VAR}=1: "
         "the fast-mode budget).",
     )
-    for field in dataclasses.fields(DQNSettings):
+    for field in fields:
         if field.name in exclude:
             continue
         fast = f"; {FAST_ENV_VAR}=1: {FAST_BUDGET[field.name]}" if field.name in FAST_BUDGET else ""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 
@@ -13,6 +14,7 @@ from course_utils.evaluation import module_q_values, stack_observations
 from course_utils.training import (
     FAST_BUDGET,
     DQNSettings,
+    add_settings_arguments,
     build_config,
     default_settings,
     fast_mode,
@@ -58,6 +60,12 @@ def test_unknown_override_lists_the_known_fields():
     """A typo in an override is a TypeError that lists the real field names."""
     with pytest.raises(TypeError, match=r"Unknown DQNSettings field.*'learning_rate'.*'lr'"):
         default_settings(learning_rate=1e-3)
+
+
+def test_excluding_a_setting_that_does_not_exist_names_it():
+    """A typo in add_settings_arguments' exclude is an error, not a silently offered option."""
+    with pytest.raises(ValueError, match=r"exclude names \['sed'\].*'seed'"):
+        add_settings_arguments(argparse.ArgumentParser(), exclude=("sed",))
 
 
 def test_fast_mode_changes_budgets_only(monkeypatch):
