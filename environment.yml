@@ -28,6 +28,7 @@ dependencies:
       - nbval==0.11.0
       - ruff==0.17.7
       - nbformat==5.11.1
+      - jupyter-client==8.10.0
       - packaging==26.4
       - psutil==7.2.2
       - pyyaml==6.0.4

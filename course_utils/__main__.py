@@ -1,8 +1,12 @@
 """The course's command line: ``python -m course_utils train|evaluate|doctor``.
 
-- ``train --out DIR``: trains with the course defaults and writes ``DIR/checkpoint/``,
-  ``DIR/policy.pt``, ``DIR/history.csv``, ``DIR/learning_curve.png`` and ``DIR/agent.gif``;
-  every ``DQNSettings`` field is an option (``--lr 3e-4``, ``--no-dueling``; see ``--help``).
+- ``train --out DIR``: trains with the course defaults and writes ``DIR/settings.json``,
+  ``DIR/checkpoint/``, ``DIR/history.csv``, ``DIR/policy.pt``, ``DIR/learning_curve.png`` and
+  ``DIR/agent.gif``; every ``DQNSettings`` field is an option (``--lr 3e-4``,
+  ``--no-dueling``; see ``--help``). Ctrl-C or SIGTERM ends training after the current
+  iteration and still writes everything.
+- ``train --resume DIR``: continues that run from its checkpoint (env-step counter and replay
+  buffer included) with its settings; its ``history.csv`` goes on.
 - ``evaluate --policy DIR/policy.pt``: plays greedy episodes with the exported policy, on torch
   alone (Ray is not imported).
 - ``doctor``: checks this machine for the course.
@@ -56,8 +60,12 @@ def build_parser(*, train_settings: bool = True) -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", required=True)
 
-    train = commands.add_parser("train", help="train DQN and write the five artifacts")
-    train.add_argument("--out", type=Path, required=True, help="output folder")
+    train = commands.add_parser("train", help="train DQN and write the run's artifacts")
+    where = train.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", type=Path, help="output folder of a new run")
+    where.add_argument(
+        "--resume", type=Path, metavar="DIR", help="continue the run in DIR (an earlier --out)"
+    )
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     if train_settings:
         from course_utils.training import FAST_ENV_VAR, add_settings_arguments
@@ -100,16 +108,27 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
 
     if args.fast:
         os.environ[training.FAST_ENV_VAR] = "1"
-    settings = training.settings_from_args(args, parser)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    if args.resume is not None:
+        given = sorted(set(vars(args)) & set(training.setting_docs()))
+        if given or args.fast:
+            parser.error(
+                f"--resume continues a run with the settings it started with "
+                f"({args.resume / training.SETTINGS_FILE}); drop {given or ['--fast']}."
+            )
+        out: Path = args.resume
+    else:
+        settings = training.settings_from_args(args, parser)
+        out = args.out
     with ray_session():
-        result = training.train(settings, out_dir=out, progress=not args.quiet)
+        if args.resume is not None:
+            result = training.resume(out, progress=not args.quiet)
+        else:
+            result = training.train(settings, out_dir=out, progress=not args.quiet)
+        settings = result.settings
         policy_path = export_policy(
             result.algo.get_module(), out / "policy.pt", observation_space=dict_observation_space()
         )
         result.algo.stop()
-    result.history.to_csv(out / "history.csv", index=False)
     plot_learning_curve(result.history, target=settings.target_return).savefig(
         out / "learning_curve.png", dpi=100
     )
@@ -121,7 +140,10 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     evaluation = run_greedy_episodes(policy, episodes=FINAL_EVAL_EPISODES, seed=FINAL_EVAL_SEED)
     if args.quiet:  # Otherwise train() has printed this line under its progress bar.
         print(training.summary_line(result))
-    print(f"Wrote {out}/: checkpoint/, policy.pt, history.csv, learning_curve.png, agent.gif")
+    print(
+        f"Wrote {out}/: settings.json, checkpoint/, history.csv, policy.pt, learning_curve.png, "
+        "agent.gif"
+    )
     print_evaluation(evaluation)
     return 0
 

@@ -19,15 +19,20 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import dataclasses
 import inspect
 import itertools
+import json
 import math
 import os
+import signal
 import textwrap
+import threading
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Iterator
 from pathlib import Path
+from types import FrameType
 from typing import Any, get_type_hints
 
 import gymnasium as gym
@@ -35,7 +40,7 @@ import numpy as np
 import pandas as pd
 import torch
 from ray.rllib.algorithms.algorithm import Algorithm
-from ray.rllib.algorithms.dqn import DQNConfig
+from ray.rllib.algorithms.dqn import DQN, DQNConfig
 from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.rl_module.rl_module import RLModule
 from ray.rllib.utils.metrics import (
@@ -46,6 +51,7 @@ from ray.rllib.utils.metrics import (
 )
 from tqdm.auto import tqdm
 
+from course_utils.dqn import CourseDQN
 from course_utils.envs import ENV_ID, dict_observation_space, register_with_rllib
 from course_utils.evaluation import evaluate_module
 from course_utils.models import configure_model
@@ -99,6 +105,11 @@ class DQNSettings:
     """Env steps between copies of the online network into the target network."""
 
     # --- Replay and exploration ----------------------------------------------------------
+    course_replay: bool = True
+    """True: :class:`~course_utils.dqn.CourseDQN`, RLlib's DQN with the course's NumPy replay
+    buffer (one learner call per training step). False: RLlib's own DQN and episode replay
+    buffer, which builds an episode object per replayed transition (notebook 04 profiles
+    both)."""
     replay_capacity: int = 50_000
     """Transitions kept for replay: all of a typical run, so nothing useful is forgotten."""
     prioritized_replay: bool = True
@@ -345,7 +356,7 @@ def build_config(settings: DQNSettings) -> DQNConfig:
         "PrioritizedEpisodeReplayBuffer" if settings.prioritized_replay else "EpisodeReplayBuffer"
     )
     config = (
-        DQNConfig()
+        DQNConfig(algo_class=CourseDQN if settings.course_replay else DQN)
         .environment(ENV_ID)
         .env_runners(
             num_env_runners=settings.num_env_runners,
@@ -420,7 +431,11 @@ def build_algo(settings: DQNSettings) -> Algorithm:
 
 
 def seed_replay_buffer(algo: Algorithm, seed: int) -> None:
-    """Seeds the generator RLlib 2.61's episode replay buffers sample with (unseeded by RLlib)."""
+    """Seeds the generator RLlib 2.61's episode replay buffers sample with (unseeded by RLlib).
+
+    The course's buffer is seeded from ``config.seed`` already; seeding it again here keeps
+    one code path for both.
+    """
     algo.local_replay_buffer.rng = np.random.default_rng(seed)
 
 
@@ -434,8 +449,10 @@ class TrainingResult:
             (greedy; NaN where not evaluated), ``loss``.
         checkpoint: Path of the last checkpoint, or None if none was written.
         solved: Whether a greedy evaluation reached ``settings.target_return``.
-        interrupted: Whether Ctrl-C ended the run (history and checkpoint are still good).
+        interrupted: Whether Ctrl-C or SIGTERM ended the run (history and checkpoint are
+            still good).
         algo: The trained RLlib ``Algorithm``; call ``algo.stop()`` when done with it.
+        settings: The settings the run trained with.
     """
 
     history: pd.DataFrame
@@ -443,6 +460,7 @@ class TrainingResult:
     solved: bool
     interrupted: bool
     algo: Algorithm
+    settings: DQNSettings
 
     @property
     def best_eval_return(self) -> float:
@@ -474,6 +492,58 @@ def iteration_row(result: dict, iteration: int) -> dict[str, float]:
     }
 
 
+class StopRequest:
+    """Set by :func:`stop_on_signals` when Ctrl-C or SIGTERM asks training to stop."""
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+
+    @property
+    def requested(self) -> bool:
+        """Whether a stop was asked for."""
+        return self.signal_name is not None
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[StopRequest]:
+    """Turns SIGINT (Ctrl-C, Jupyter's interrupt button) and SIGTERM into a stop request.
+
+    Python's default SIGINT handler raises ``KeyboardInterrupt`` wherever the main thread is,
+    which may be deep in RLlib or a library that catches it (a run that kept going after
+    Ctrl-C was seen), or halfway through a learner update. Here the first signal only sets
+    the request, which :func:`train` checks after every iteration; a second one raises
+    ``KeyboardInterrupt`` at once, for a run that does not come back. The previous handlers
+    are restored on exit. Outside the main thread (where Python cannot set handlers, e.g. in
+    a Tune trial) nothing is installed.
+    """
+    request = StopRequest()
+    if threading.current_thread() is not threading.main_thread():
+        yield request
+        return
+    watched = (signal.SIGINT, signal.SIGTERM)
+    previous = {signum: signal.getsignal(signum) for signum in watched}
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        if request.requested:
+            raise KeyboardInterrupt
+        request.signal_name = signal.Signals(signum).name
+
+    for signum in watched:
+        signal.signal(signum, handler)
+    try:
+        yield request
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
+
+
+HISTORY_FILE = "history.csv"
+"""The run's history in ``out_dir``, written with every checkpoint."""
+
+SETTINGS_FILE = "settings.json"
+"""The run's settings in ``out_dir``, written when training starts (``resume`` reads them)."""
+
+
 def train(
     settings: DQNSettings | None = None,
     *,
@@ -481,6 +551,7 @@ def train(
     progress: bool = True,
     on_iteration: Callable[[pd.DataFrame], None] | None = None,
     algo: Algorithm | None = None,
+    history: pd.DataFrame | None = None,
 ) -> TrainingResult:
     """Trains DQN until a greedy evaluation reaches the target or the budget runs out.
 
@@ -488,73 +559,125 @@ def train(
 
     Args:
         settings: The hyperparameters; :func:`default_settings` if None.
-        out_dir: Where checkpoints go (``out_dir/checkpoint``); None: no checkpoints.
+        out_dir: Where the run is kept: ``settings.json`` at the start, ``checkpoint/`` and
+            ``history.csv`` every ``checkpoint_every_iterations`` and at the end. None: no
+            files.
         progress: Show a tqdm progress bar over env steps (Jupyter or terminal).
         on_iteration: Called with the history so far after every iteration, e.g. to redraw
             a live learning curve.
         algo: An algorithm to continue training (e.g. restored from a checkpoint); None
             builds a new one from ``settings``. Its env-step counter carries on.
+        history: The history of the run being continued (see :func:`resume`); its
+            iterations and times carry on.
 
     Returns:
-        A :class:`TrainingResult`. On Ctrl-C the loop stops cleanly: the history so far is
-        kept and a checkpoint of the current state is written (if ``out_dir`` is set).
+        A :class:`TrainingResult`. Ctrl-C or SIGTERM stops the loop after the current
+        iteration (a second Ctrl-C at once): the history so far is kept and a checkpoint of
+        the current state is written (if ``out_dir`` is set).
     """
     settings = settings or default_settings()
     torch.set_num_threads(settings.torch_threads)
     algo = algo or build_algo(settings)
-    checkpoint_dir = Path(out_dir) / "checkpoint" if out_dir is not None else None
-    rows: list[dict[str, float]] = []
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / SETTINGS_FILE).write_text(json.dumps(dataclasses.asdict(settings), indent=2))
+    rows: list[dict[str, float]] = [] if history is None else history.to_dict("records")
     solved = interrupted = False
     checkpoint: Path | None = None
-    checkpointed_rows = -1  # History length at the last checkpoint: no state saved twice.
-    start = time.perf_counter()
+    # History length at the last checkpoint, so no state is saved twice (a new run: none yet).
+    checkpointed_rows = len(rows) if history is not None else -1
+    start = time.perf_counter() - (rows[-1]["time_s"] if rows else 0.0)
+    every = settings.eval_every_env_steps
     bar = tqdm(total=settings.max_env_steps, unit="step", disable=not progress, desc="DQN")
+
+    def save() -> Path:
+        history = pd.DataFrame(rows, columns=list(iteration_row({}, 0)))
+        history.to_csv(out / HISTORY_FILE, index=False)
+        return Path(algo.save_to_path(out / "checkpoint"))
+
     try:
-        iteration = 0
-        next_evaluation = settings.eval_every_env_steps
-        while not rows or rows[-1]["env_steps"] < settings.max_env_steps:
-            iteration += 1
-            row = iteration_row(algo.train(), iteration)
-            is_last = row["env_steps"] >= settings.max_env_steps
-            if row["env_steps"] >= next_evaluation or is_last:
-                every = settings.eval_every_env_steps
-                next_evaluation = (row["env_steps"] // every + 1) * every
-                evaluation = evaluate_module(
-                    algo.get_module(), episodes=settings.eval_episodes, seed=settings.seed + 10_000
+        with stop_on_signals() as stop:
+            iteration = int(rows[-1]["iteration"]) if rows else 0
+            next_evaluation = (int(rows[-1]["env_steps"]) // every + 1) * every if rows else every
+            while not rows or rows[-1]["env_steps"] < settings.max_env_steps:
+                iteration += 1
+                row = iteration_row(algo.train(), iteration)
+                is_last = row["env_steps"] >= settings.max_env_steps
+                if row["env_steps"] >= next_evaluation or is_last:
+                    next_evaluation = (row["env_steps"] // every + 1) * every
+                    evaluation = evaluate_module(
+                        algo.get_module(),
+                        episodes=settings.eval_episodes,
+                        seed=settings.seed + 10_000,
+                    )
+                    row["eval_return_mean"] = evaluation.mean_return
+                    solved = evaluation.mean_return >= settings.target_return
+                row["time_s"] = round(time.perf_counter() - start, 3)
+                rows.append(row)
+                bar.update(row["env_steps"] - bar.n)
+                bar.set_postfix(
+                    train_return=f"{row['episode_return_mean']:.0f}",
+                    eval_return=f"{row['eval_return_mean']:.0f}",
                 )
-                row["eval_return_mean"] = evaluation.mean_return
-                solved = evaluation.mean_return >= settings.target_return
-            row["time_s"] = round(time.perf_counter() - start, 3)
-            rows.append(row)
-            bar.update(row["env_steps"] - bar.n)
-            bar.set_postfix(
-                train_return=f"{row['episode_return_mean']:.0f}",
-                eval_return=f"{row['eval_return_mean']:.0f}",
-            )
-            if on_iteration is not None:
-                on_iteration(pd.DataFrame(rows))
-            if checkpoint_dir and iteration % settings.checkpoint_every_iterations == 0:
-                checkpoint = Path(algo.save_to_path(checkpoint_dir))
-                checkpointed_rows = len(rows)
-            if solved:
-                break
+                if on_iteration is not None:
+                    on_iteration(pd.DataFrame(rows))
+                if out is not None and iteration % settings.checkpoint_every_iterations == 0:
+                    checkpoint = save()
+                    checkpointed_rows = len(rows)
+                if solved or stop.requested:
+                    interrupted = stop.requested
+                    break
     except KeyboardInterrupt:
         interrupted = True
     finally:
         bar.close()
-    if checkpoint_dir is not None and checkpointed_rows != len(rows):
-        checkpoint = Path(algo.save_to_path(checkpoint_dir))
+    if out is not None and checkpointed_rows != len(rows):
+        checkpoint = save()
     result = TrainingResult(
         history=pd.DataFrame(rows, columns=list(iteration_row({}, 0))),
         checkpoint=checkpoint,
         solved=solved,
         interrupted=interrupted,
         algo=algo,
+        settings=settings,
     )
     if progress:
         # One plain line that stays readable where the live bar does not (a stored notebook).
         print(summary_line(result))
     return result
+
+
+def resume(out_dir: str | Path, **train_kwargs: Any) -> TrainingResult:
+    """Continues the run that :func:`train` keeps in ``out_dir`` (Ray must be running).
+
+    The algorithm comes back from ``out_dir/checkpoint`` (network, optimiser, env-step
+    counter and, with the course's replay, the replay buffer), the settings from
+    ``settings.json`` and the history from ``history.csv``, which goes on from there.
+
+    Args:
+        out_dir: The folder of an earlier ``train(..., out_dir=...)``.
+        **train_kwargs: Passed to :func:`train` (``progress``, ``on_iteration``).
+
+    Raises:
+        FileNotFoundError: If the folder lacks the settings, history or checkpoint.
+    """
+    out = Path(out_dir)
+    missing = [name for name in (SETTINGS_FILE, HISTORY_FILE) if not (out / name).is_file()]
+    if missing:
+        raise FileNotFoundError(
+            f"{out} has no {' or '.join(missing)}: it is not a folder that train() wrote "
+            "checkpoints into. Pass the --out folder of the run to continue."
+        )
+    settings = DQNSettings(
+        **{
+            name: tuple(value) if isinstance(value, list) else value
+            for name, value in json.loads((out / SETTINGS_FILE).read_text()).items()
+        }
+    )
+    algo = restore(out / "checkpoint")
+    history = pd.read_csv(out / HISTORY_FILE)
+    return train(settings, out_dir=out, algo=algo, history=history, **train_kwargs)
 
 
 def summary_line(result: TrainingResult) -> str:

@@ -16,7 +16,8 @@ from course_utils.__main__ import build_parser, main
 from course_utils.evaluation import load_policy
 from course_utils.training import DQNSettings, default_settings, setting_docs, settings_from_args
 
-MEAN_RETURN = re.compile(r"mean return ([0-9.]+)")
+MEAN_RETURN = re.compile(r"Greedy evaluation over \d+ episodes: mean return ([0-9.]+)")
+"""The final evaluation line of train and evaluate (not train's "best greedy mean return")."""
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
