@@ -2,21 +2,23 @@
 
 For each configuration and seed, one run after another in this process: the clock starts
 before ``ray.init`` and stops at the first greedy evaluation (20 episodes, every
-``--eval-every`` env steps; evaluation time counts) whose mean return is >= 475, or at the
-time cap (reported as unsolved, never hidden).
+``eval_every_env_steps`` env steps, the course's cadence unless set; evaluation time counts)
+whose mean return is >= 475, or at the time cap (reported as unsolved, never hidden).
 
 Configurations:
-    dict         the course default (DQNSettings()) with the per-key dict encoder
-    flat         the same hyperparameters with RLlib's flattened baseline
-    rllib_tuned  RLlib's own tuned DQN CartPole hyperparameters (its tuned example
-                 cartpole_dqn.py) on the dict env, flattened as RLlib teaches
+    dict               the course default (DQNSettings()): the per-key dict encoder, the
+                       course's replay (CourseDQN)
+    dict_stock_replay  the same hyperparameters on RLlib's own DQN and episode replay buffer
+    flat               the course default with RLlib's flattened baseline
+    rllib_tuned        RLlib's own tuned DQN CartPole hyperparameters (its tuned example
+                       cartpole_dqn.py) on the dict env, flattened as RLlib teaches
 
 Every ``DQNSettings`` field the benchmark does not fix itself is an option (``--help`` lists
-them), for trying variants; the fixed ones are the seed (``--seeds``), ``flatten`` (the
-configuration), and the measure (``--eval-every``, ``--max-steps``, 20 episodes, 475).
+them), for trying variants; the fixed ones are the seed (``--seeds``), the model and replay
+(the configuration), and the measure (``--max-steps``, 20 episodes, 475).
 
 Usage:
-    python benchmarks/time_to_solve.py                       # all configs, seeds 0 1 2
+    python benchmarks/time_to_solve.py                       # all configs, seeds 0-4
     python benchmarks/time_to_solve.py --configs dict --seeds 0 --json out.json
     python benchmarks/time_to_solve.py --configs dict --lr 3e-3 --n-step 3
 """
@@ -60,7 +62,7 @@ EVAL_EPISODES = 20
 FIXED_FIELDS = (
     "seed",
     "flatten",
-    "eval_every_env_steps",
+    "course_replay",
     "max_env_steps",
     "eval_episodes",
     "target_return",
@@ -132,9 +134,14 @@ class Configuration:
 
 
 CONFIGURATIONS = {
-    "dict": Configuration(overrides={"flatten": False}, build=build_algo),
-    "flat": Configuration(overrides={"flatten": True}, build=build_algo),
-    "rllib_tuned": Configuration(overrides={"flatten": True}, build=build_rllib_tuned),
+    "dict": Configuration(overrides={"flatten": False, "course_replay": True}, build=build_algo),
+    "dict_stock_replay": Configuration(
+        overrides={"flatten": False, "course_replay": False}, build=build_algo
+    ),
+    "flat": Configuration(overrides={"flatten": True, "course_replay": True}, build=build_algo),
+    "rllib_tuned": Configuration(
+        overrides={"flatten": True, "course_replay": False}, build=build_rllib_tuned
+    ),
 }
 
 
@@ -217,20 +224,20 @@ def _stop_at_cap(start: float, cap_s: float) -> None:
 
 def print_table(records: list[dict]) -> None:
     """Prints one row per run and one summary row per configuration."""
-    header = f"{'config':<12} {'seed':>4} {'solved':>6} {'wall_s':>7} {'env_steps':>9} "
+    header = f"{'config':<18} {'seed':>4} {'solved':>6} {'wall_s':>7} {'env_steps':>9} "
     header += f"{'steps/s':>8} {'rss_mb':>7}"
     print(header)
     for r in records:
         print(
-            f"{r['config']:<12} {r['seed']:>4} {r['solved']!s:>6} {r['wall_s']:>7.1f} "
+            f"{r['config']:<18} {r['seed']:>4} {r['solved']!s:>6} {r['wall_s']:>7.1f} "
             f"{r['env_steps']:>9} {r['steps_per_s']:>8.1f} {r['peak_rss_mb']:>7}"
         )
     print()
-    print(f"{'config':<12} {'solved':>6} {'median_wall_s':>13} {'max_wall_s':>10} {'steps/s':>8}")
+    print(f"{'config':<18} {'solved':>6} {'median_wall_s':>13} {'max_wall_s':>10} {'steps/s':>8}")
     for name in dict.fromkeys(r["config"] for r in records):
         runs = [r for r in records if r["config"] == name]
         print(
-            f"{name:<12} {sum(r['solved'] for r in runs):>3}/{len(runs):<2} "
+            f"{name:<18} {sum(r['solved'] for r in runs):>3}/{len(runs):<2} "
             f"{statistics.median(r['wall_s'] for r in runs):>13.1f} "
             f"{max(r['wall_s'] for r in runs):>10.1f} "
             f"{statistics.median(r['steps_per_s'] for r in runs):>8.1f}"
@@ -241,8 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The benchmark's own options, then one per DQNSettings field it does not fix."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--configs", nargs="+", default=list(CONFIGURATIONS))
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--eval-every", type=int, default=2_000, help="env steps")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--cap-s", type=float, default=120.0, help="time cap per run")
     parser.add_argument("--max-steps", type=int, default=150_000, help="env-step cap per run")
     parser.add_argument("--json", type=Path, help="write the records to this file")
@@ -259,7 +265,6 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error(f"unknown config(s) {unknown}; choose from {list(CONFIGURATIONS)}")
     settings = dataclasses.replace(
         settings_from_args(args, parser),
-        eval_every_env_steps=args.eval_every,
         eval_episodes=EVAL_EPISODES,
         target_return=SOLVED_RETURN,
         max_env_steps=args.max_steps,

@@ -95,7 +95,8 @@ def test_command_line_runs_each_configuration_and_seed_with_the_measure(
     time_to_solve.main(
         [
             *("--configs", "flat", "rllib_tuned", "--seeds", "4", "5", "--cap-s", "9"),
-            *("--max-steps", "3000", "--eval-every", "300", "--lr", "0.002", "--json", str(out)),
+            *("--max-steps", "3000", "--eval-every-env-steps", "300", "--lr", "0.002"),
+            *("--json", str(out)),
         ]
     )
     assert [(name, settings.seed) for name, settings, _ in calls] == [
