@@ -213,16 +213,21 @@ def test_restore_of_a_wrong_folder_says_what_to_pass(tmp_path):
         restore(tmp_path)
 
 
+LEARNING_SEEDS = (0, 1, 2, 3, 4)
+"""The seeds the course's default settings are validated on (README, notebook 04)."""
+
+
 @pytest.mark.learning
-def test_default_settings_solve_dict_cartpole(ray_for_module):
-    """The learning claim: the course defaults (full mode, seed 0) reach a greedy mean return
-    of at least 475 over 20 episodes within their env-step budget."""
-    settings = DQNSettings(seed=0)  # Full-mode budgets whatever COURSE_FAST says.
+@pytest.mark.parametrize("seed", LEARNING_SEEDS)
+def test_default_settings_solve_dict_cartpole(ray_for_module, seed):
+    """The learning claim: with the course defaults (full mode), every validated seed reaches
+    a greedy mean return of at least 475 over 20 episodes within the env-step budget."""
+    settings = DQNSettings(seed=seed)  # Full-mode budgets whatever COURSE_FAST says.
     result = train(settings, progress=False)
     try:
         assert result.solved, (
-            f"not solved within {settings.max_env_steps} env steps; best greedy mean "
-            f"{result.best_eval_return:.1f}\n{result.history.to_string()}"
+            f"seed {seed} not solved within {settings.max_env_steps} env steps; best greedy "
+            f"mean {result.best_eval_return:.1f}\n{result.history.to_string()}"
         )
         assert result.best_eval_return >= 475.0
         assert result.env_steps <= settings.max_env_steps + settings.steps_per_iteration
