@@ -205,6 +205,7 @@ def run_once(name: str, settings: DQNSettings, *, cap_s: float) -> dict:
             wall = time.perf_counter() - start  # The clock stops at the solving evaluation.
             result.algo.stop()
     steps = result.env_steps
+    loop_s = float(result.history["time_s"].iloc[-1])
     return {
         "config": name,
         "seed": settings.seed,
@@ -212,6 +213,8 @@ def run_once(name: str, settings: DQNSettings, *, cap_s: float) -> dict:
         "wall_s": round(wall, 1),
         "env_steps": steps,
         "steps_per_s": round(steps / wall, 1),
+        # Without Ray's start and the algorithm's build: the training loop's own pace.
+        "loop_steps_per_s": round(steps / loop_s, 1),
         "peak_rss_mb": round(memory.peak_bytes / 2**20),
     }
 
@@ -225,22 +228,25 @@ def _stop_at_cap(start: float, cap_s: float) -> None:
 def print_table(records: list[dict]) -> None:
     """Prints one row per run and one summary row per configuration."""
     header = f"{'config':<18} {'seed':>4} {'solved':>6} {'wall_s':>7} {'env_steps':>9} "
-    header += f"{'steps/s':>8} {'rss_mb':>7}"
+    header += f"{'steps/s':>8} {'loop/s':>7} {'rss_mb':>7}"
     print(header)
     for r in records:
         print(
             f"{r['config']:<18} {r['seed']:>4} {r['solved']!s:>6} {r['wall_s']:>7.1f} "
-            f"{r['env_steps']:>9} {r['steps_per_s']:>8.1f} {r['peak_rss_mb']:>7}"
+            f"{r['env_steps']:>9} {r['steps_per_s']:>8.1f} {r['loop_steps_per_s']:>7.1f} "
+            f"{r['peak_rss_mb']:>7}"
         )
     print()
-    print(f"{'config':<18} {'solved':>6} {'median_wall_s':>13} {'max_wall_s':>10} {'steps/s':>8}")
+    summary = f"{'config':<18} {'solved':>6} {'median_wall_s':>13} {'max_wall_s':>10} "
+    print(summary + f"{'steps/s':>8} {'loop/s':>7}")
     for name in dict.fromkeys(r["config"] for r in records):
         runs = [r for r in records if r["config"] == name]
         print(
             f"{name:<18} {sum(r['solved'] for r in runs):>3}/{len(runs):<2} "
             f"{statistics.median(r['wall_s'] for r in runs):>13.1f} "
             f"{max(r['wall_s'] for r in runs):>10.1f} "
-            f"{statistics.median(r['steps_per_s'] for r in runs):>8.1f}"
+            f"{statistics.median(r['steps_per_s'] for r in runs):>8.1f} "
+            f"{statistics.median(r['loop_steps_per_s'] for r in runs):>7.1f}"
         )
 
 

@@ -69,9 +69,14 @@ def fast_mode() -> bool:
 class DQNSettings:
     """Every hyperparameter of the course's DQN run, each with the reason for its value.
 
-    CartPole is tiny: the environment steps at ~100k steps/s while RLlib's loop pays a fixed
-    overhead on every call (sampling, replay, learner update, metrics). The values below are
-    tuned for *wall time* on a 2-core laptop: few, large calls.
+    The defaults were chosen by a sweep with ``benchmarks/time_to_solve.py`` over seeds 0-4
+    on a 2-core machine (2026-12-14): the measure is env steps, and wall seconds, until a
+    greedy evaluation of 20 episodes reaches 475, and a default had to solve every seed.
+    Starting from well-known DQN settings for CartPole (RL Baselines3 Zoo's: a high learning
+    rate, 32 replays per sampled transition in minibatches of 64, a target network synced
+    every few dozen updates, epsilon to 0.04 over 8,000 steps, no prioritised replay), the
+    sweep changed the network and n-step; where a field's reason cites a measurement, it is
+    from that sweep.
     """
 
     # --- Model ---------------------------------------------------------------------------
@@ -79,30 +84,39 @@ class DQNSettings:
     """False: the course's per-key dict encoder. True: RLlib's flattened baseline."""
     branch_hiddens: tuple[int, ...] = (32,)
     """Widths of each observation key's branch MLP: two numbers in, 32 features out."""
-    trunk_hiddens: tuple[int, ...] = (64,)
-    """Widths of the shared trunk that mixes the cart's and the pole's features."""
+    trunk_hiddens: tuple[int, ...] = (256,)
+    """Widths of the shared trunk that mixes the cart's and the pole's features. One layer of
+    256 with n_step 3 solved all 5 seeds. With n_step 1, (128, 128) left seed 4 unsolved at
+    48k env steps; RL Zoo's (256, 256) solved all 5 (up to 22.7k env steps) with 5 times
+    the trunk's multiply-adds per update of (256,)."""
     head_hiddens: tuple[int, ...] = ()
     """Hidden widths of DQN's Q heads; none: the trunk's features map linearly to Q-values."""
     dueling: bool = True
-    """Split Q into a state value and per-action advantages: steadier targets on CartPole."""
+    """Split Q into a state value and per-action advantages: the value of a state is learned
+    from every action taken in it, which helps where the two actions are almost as good."""
     double_q: bool = True
     """Pick the next action with the online net, value it with the target net (less bias)."""
 
     # --- Learning ------------------------------------------------------------------------
-    lr: float = 1e-3
-    """Adam step size: large for a small net on a simple task, still stable with clipping."""
+    lr: float = 2.3e-3
+    """Adam step size: large for a small net on a simple task (RL Zoo's CartPole value). In
+    a (128, 128), batch-128 variant, 1e-3 left seed 0 unsolved at 50k env steps."""
     gamma: float = 0.99
     """Discount: a horizon of ~100 steps, enough to see the pole start to fall."""
-    n_step: int = 1
-    """Steps summed into each TD target; 1 is plain one-step Q-learning."""
+    n_step: int = 3
+    """Steps summed into each TD target: the reward of falling reaches the states that led
+    to it 3 times faster. With n_step 1 the same settings left seed 4 unsolved at 50k."""
     grad_clip: float = 40.0
     """Clips the gradient norm so one bad batch cannot wreck the network."""
-    train_batch_size: int = 128
-    """Transitions per learner update."""
-    training_intensity: float = 16.0
-    """Transitions trained on per transition sampled: how often each one is replayed."""
-    target_network_update_freq: int = 500
-    """Env steps between copies of the online network into the target network."""
+    train_batch_size: int = 64
+    """Transitions per learner update (minibatch). In the n_step 1, (256, 256) variant, 128
+    (half the updates at the same intensity) needed up to 32k env steps instead of 22.7k."""
+    training_intensity: float = 32.0
+    """Transitions trained on per transition sampled: how often each one is replayed. More
+    replay learns more per env step; the time of a run grows with it (notebook 04)."""
+    target_network_update_freq: int = 64
+    """Env steps between copies of the online network into the target network: every
+    training step (64 env steps, 32 updates), like RL Zoo's sync every 10 gradient steps."""
 
     # --- Replay and exploration ----------------------------------------------------------
     course_replay: bool = True
@@ -112,17 +126,16 @@ class DQNSettings:
     both)."""
     replay_capacity: int = 50_000
     """Transitions kept for replay: all of a typical run, so nothing useful is forgotten."""
-    prioritized_replay: bool = True
-    """Replay surprising transitions more often. In RLlib 2.61 the prioritised buffer is also
-    the cheaper one per sampled transition (~150 vs ~300 us with dict observations), and
-    replay sampling is the biggest cost of an iteration."""
+    prioritized_replay: bool = False
+    """Replay surprising transitions more often (proportional, alpha 0.6, beta 0.4). Off: in
+    the n_step 1, (256, 256) variant, seed 0 needed 21.6k env steps with it, 7.2k without."""
     learning_starts: int = 1_000
     """Env steps of random play collected before the first update."""
     epsilon_start: float = 1.0
     """Exploration rate at the start: fully random actions."""
-    epsilon_end: float = 0.02
+    epsilon_end: float = 0.04
     """Exploration rate kept after the decay: a little noise, so greedy is not brittle."""
-    epsilon_decay_steps: int = 10_000
+    epsilon_decay_steps: int = 8_000
     """Env steps over which epsilon falls linearly from start to end."""
 
     # --- Sampling ------------------------------------------------------------------------
@@ -142,9 +155,10 @@ class DQNSettings:
     """Stop after this many env steps even if the target is not reached."""
     steps_per_iteration: int = 1_000
     """Env steps per call of ``algo.train()``: one row of history, one progress update."""
-    eval_every_env_steps: int = 2_000
+    eval_every_env_steps: int = 1_000
     """Greedy evaluation each time training passes another multiple of this many env steps
-    (and after the last iteration); its time counts toward the run's wall time."""
+    (and after the last iteration); its time counts toward the run's wall time. Every
+    iteration: a solved policy is noticed 1,000 steps after it appears, not 2,000."""
     eval_episodes: int = 20
     """Greedy episodes per evaluation; their mean return is the success measure."""
     target_return: float = 475.0

@@ -88,7 +88,12 @@ def test_command_line_runs_each_configuration_and_seed_with_the_measure(
     def fake_run_once(name: str, settings: DQNSettings, *, cap_s: float) -> dict:
         calls.append((name, settings, cap_s))
         record = {"config": name, "seed": settings.seed, "solved": False, "wall_s": 1.0}
-        return record | {"env_steps": 10, "steps_per_s": 10.0, "peak_rss_mb": 1}
+        return record | {
+            "env_steps": 10,
+            "steps_per_s": 10.0,
+            "loop_steps_per_s": 12.0,
+            "peak_rss_mb": 1,
+        }
 
     monkeypatch.setattr(time_to_solve, "run_once", fake_run_once)
     out = tmp_path / "records.json"
