@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -44,13 +45,19 @@ def dqn_module(*, flatten: bool, seed: int = 0) -> RLModule:
 
     The weights are redrawn with a large spread so that greedy actions vary across
     observations: RLlib's initialisation alone can make one action win everywhere, which
-    would let an action comparison pass trivially.
+    would let an action comparison pass trivially. As in He initialisation (times 1.5), the
+    weights' spread shrinks with each layer's fan-in, so a wide layer does not saturate, and
+    the biases are zero, so no constant offset between the actions' Q-values wins.
     """
     module = build_module(DQNSettings(flatten=flatten))
     generator = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         for parameter in module.parameters():
-            parameter.copy_(torch.randn(parameter.shape, generator=generator) * 0.5)
+            if parameter.dim() == 1:
+                parameter.zero_()
+                continue
+            scale = 1.5 * math.sqrt(2.0 / parameter.shape[1])
+            parameter.copy_(torch.randn(parameter.shape, generator=generator) * scale)
     return module
 
 

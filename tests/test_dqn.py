@@ -76,7 +76,9 @@ def test_priorities_are_the_td_errors_of_the_rows_trained_on(ray_for_module):
     consecutive slices of the batch, and the errors come back in the same order."""
     # A learning rate of 1e-30 leaves the networks as they are, so the TD errors can be
     # recomputed after the update; plain targets keep that computation short.
-    algo = course_algo(quick_settings(lr=1e-30, double_q=False, training_intensity=8.0))
+    algo = course_algo(
+        quick_settings(lr=1e-30, double_q=False, training_intensity=8.0, prioritized_replay=True)
+    )
     try:
         buffer = algo.local_replay_buffer
         batches = []

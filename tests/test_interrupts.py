@@ -19,6 +19,9 @@ from course_utils.training import HISTORY_FILE, stop_on_signals
 BUDGET = 6_000
 """Env steps of the command-line runs; fast mode trains 500 per iteration."""
 
+UNREACHABLE = "1000"
+"""A target return above CartPole's 500, so no run ends early by solving."""
+
 
 def test_the_first_signal_asks_to_stop_and_a_second_interrupts_at_once():
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
@@ -56,7 +59,9 @@ def wait_for(path: Path, process: subprocess.Popen, timeout_s: float = 300) -> N
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_ends_the_run_within_an_iteration_and_resume_continues_it(signum, tmp_path):
     run = tmp_path / "run"
-    process = start_training("--out", str(run), "--max-env-steps", str(BUDGET))
+    process = start_training(
+        "--out", str(run), "--max-env-steps", str(BUDGET), "--target-return", UNREACHABLE
+    )
     wait_for(run / HISTORY_FILE, process)
     process.send_signal(signum)
     stdout, stderr = process.communicate(timeout=300)
@@ -106,7 +111,7 @@ from course_utils.training import default_settings, train
 
 with ray_session():
     result = train(
-        default_settings(max_env_steps=100_000),
+        default_settings(max_env_steps=100_000, target_return=1_000.0),
         progress=False,
         on_iteration=lambda history: print("iteration", len(history), flush=True),
     )

@@ -96,7 +96,10 @@ def test_build_config_carries_the_settings():
     assert config.n_step == 2
     assert config.seed == 5
     assert config.replay_buffer_config["type"] == "PrioritizedEpisodeReplayBuffer"
-    assert config.epsilon == [(0, settings.epsilon_start), (settings.epsilon_decay_steps, 0.02)]
+    assert config.epsilon == [
+        (0, settings.epsilon_start),
+        (settings.epsilon_decay_steps, settings.epsilon_end),
+    ]
     assert config.model_config["trunk_hiddens"] == list(settings.trunk_hiddens)
 
 
