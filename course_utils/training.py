@@ -606,8 +606,10 @@ def train(
     bar = tqdm(total=settings.max_env_steps, unit="step", disable=not progress, desc="DQN")
 
     def save() -> Path:
-        history = pd.DataFrame(rows, columns=list(iteration_row({}, 0)))
-        history.to_csv(out / HISTORY_FILE, index=False)
+        """Writes the history and a checkpoint together, so a resume finds them in step."""
+        pd.DataFrame(rows, columns=list(iteration_row({}, 0))).to_csv(
+            out / HISTORY_FILE, index=False
+        )
         return Path(algo.save_to_path(out / "checkpoint"))
 
     try:
