@@ -73,8 +73,8 @@ class DQNSettings:
     on a 2-core machine (2026-12-14): the measure is env steps, and wall seconds, until a
     greedy evaluation of 20 episodes reaches 475, and a default had to solve every seed.
     Starting from well-known DQN settings for CartPole (RL Baselines3 Zoo's: a high learning
-    rate, 32 replays per sampled transition in minibatches of 64, a target network synced
-    every few dozen updates, epsilon to 0.04 over 8,000 steps, no prioritised replay), the
+    rate, 32 replays per sampled transition in minibatches of 64, the target network synced
+    after each round of updates, epsilon to 0.04 over 8,000 steps, no prioritised replay), the
     sweep changed the network and n-step; where a field's reason cites a measurement, it is
     from that sweep.
     """
@@ -116,7 +116,9 @@ class DQNSettings:
     replay learns more per env step; the time of a run grows with it (notebook 04)."""
     target_network_update_freq: int = 64
     """Env steps between copies of the online network into the target network: every
-    training step (64 env steps, 32 updates), like RL Zoo's sync every 10 gradient steps."""
+    training step (64 env steps, after its 32 updates; RLlib checks it once per learner
+    call). Taken from RL Zoo's recipe, which also syncs between rounds of updates; the
+    sweep did not vary it on its own around the final settings."""
 
     # --- Replay and exploration ----------------------------------------------------------
     course_replay: bool = True
