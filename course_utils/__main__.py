@@ -93,9 +93,10 @@ def print_evaluation(evaluation: EvaluationResult) -> None:
 
 
 def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    """Trains, exports and evaluates; writes the five artifacts into ``args.out``.
+    """Trains (or resumes), exports and evaluates; writes the run's files into its folder.
 
-    ``parser`` reports settings that break a ``DQNSettings`` rule as a usage error.
+    ``parser`` reports settings that break a ``DQNSettings`` rule, or settings given with
+    ``--resume``, as a usage error.
     """
     import gymnasium as gym
 
@@ -109,7 +110,7 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     if args.fast:
         os.environ[training.FAST_ENV_VAR] = "1"
     if args.resume is not None:
-        given = sorted(set(vars(args)) & set(training.setting_docs()))
+        given = sorted(training.setting_values(vars(args)))
         if given or args.fast:
             parser.error(
                 f"--resume continues a run with the settings it started with "

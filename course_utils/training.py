@@ -30,7 +30,7 @@ import signal
 import textwrap
 import threading
 import time
-from collections.abc import Callable, Collection, Iterator
+from collections.abc import Callable, Collection, Iterator, Mapping
 from pathlib import Path
 from types import FrameType
 from typing import Any, get_type_hints
@@ -341,6 +341,21 @@ def add_settings_arguments(
         )
 
 
+def setting_values(values: Mapping[str, Any]) -> dict[str, Any]:
+    """The :class:`DQNSettings` fields among ``values``, lists (argparse, JSON) as tuples.
+
+    Example:
+        >>> setting_values({"trunk_hiddens": [64, 64], "lr": 1e-3, "out": "runs"})
+        {'trunk_hiddens': (64, 64), 'lr': 0.001}
+    """
+    fields = {field.name for field in dataclasses.fields(DQNSettings)}
+    return {
+        name: tuple(value) if isinstance(value, list) else value
+        for name, value in values.items()
+        if name in fields
+    }
+
+
 def settings_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> DQNSettings:
     """The settings a command line asks for: :func:`default_settings` with the options given.
 
@@ -353,14 +368,8 @@ def settings_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser
         SystemExit: Through ``parser.error`` (status 2, with the usage line) if the values
             break a rule, e.g. ``--lr 0`` or an ``--epsilon-end`` above ``--epsilon-start``.
     """
-    fields = {field.name for field in dataclasses.fields(DQNSettings)}
-    given = {
-        name: tuple(value) if isinstance(value, list) else value
-        for name, value in vars(args).items()
-        if name in fields
-    }
     try:
-        return default_settings(**given)
+        return default_settings(**setting_values(vars(args)))
     except ValueError as error:
         parser.error(str(error))
 
@@ -687,12 +696,7 @@ def resume(out_dir: str | Path, **train_kwargs: Any) -> TrainingResult:
             f"{out} has no {' or '.join(missing)}: it is not a folder that train() wrote "
             "checkpoints into. Pass the --out folder of the run to continue."
         )
-    settings = DQNSettings(
-        **{
-            name: tuple(value) if isinstance(value, list) else value
-            for name, value in json.loads((out / SETTINGS_FILE).read_text()).items()
-        }
-    )
+    settings = DQNSettings(**setting_values(json.loads((out / SETTINGS_FILE).read_text())))
     algo = restore(out / "checkpoint")
     history = pd.read_csv(out / HISTORY_FILE)
     return train(settings, out_dir=out, algo=algo, history=history, **train_kwargs)
