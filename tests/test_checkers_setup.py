@@ -1,63 +1,99 @@
-"""Tests of the notebook-00 checkers: a pinned version read right, a one-core Ray."""
+"""Tests of the notebook-00 checkers: the new API stack's classes, a one-core Ray."""
 
 from __future__ import annotations
 
 import inspect
-from importlib import metadata
+import re
+from pathlib import Path
 
-import gymnasium
 import pytest
 import ray
+from ray.rllib.algorithms.algorithm import Algorithm
+from ray.rllib.algorithms.dqn import DQN
+from ray.rllib.algorithms.dqn.torch.dqn_torch_learner import DQNTorchLearner
+from ray.rllib.connectors.connector_v2 import ConnectorV2
+from ray.rllib.core.learner.learner import Learner
+from ray.rllib.core.rl_module.rl_module import RLModule
+from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
+from ray.rllib.models.modelv2 import ModelV2
+from ray.rllib.policy.policy import Policy
+from ray.rllib.utils.replay_buffers.episode_replay_buffer import EpisodeReplayBuffer
 
 from course_utils.checkers import envs as checkers_envs
 from course_utils.checkers import models as checkers_models
 from course_utils.checkers import setup as checkers_setup
 from course_utils.checkers import spaces as checkers_spaces
 from course_utils.checkers import training as checkers_training
-from course_utils.checkers.setup import check_pinned_version, check_ray_cpus
+from course_utils.checkers.setup import ROLES, check_ray_cpus, check_rllib_roles
 
-GYMNASIUM = metadata.version("gymnasium")
-
-
-def test_right_version_passes(capsys):
-    assert check_pinned_version(GYMNASIUM, exercise="Exercise 0.1") == GYMNASIUM
-    assert capsys.readouterr().out == (
-        f"Exercise 0.1: correct. gymnasium {GYMNASIUM} is installed, as pinned.\n"
+CLASSES = {
+    cls.__name__: cls
+    for cls in (
+        SingleAgentEnvRunner,
+        ConnectorV2,
+        RLModule,
+        EpisodeReplayBuffer,
+        Learner,
+        Algorithm,
     )
+}
+NEW_STACK = {job: CLASSES[name] for job, name in ROLES.items()}
 
 
-def test_none_falls_back_to_the_installed_version(capsys):
-    assert check_pinned_version(None, exercise="Exercise 0.1") == GYMNASIUM
+def test_the_new_stack_classes_pass_as_classes_or_names(capsys):
+    assert check_rllib_roles(NEW_STACK, exercise="Exercise 0.1") == ROLES
+    assert capsys.readouterr().out.startswith("Exercise 0.1: correct.")
+    assert check_rllib_roles(dict(ROLES), exercise="Exercise 0.1") == ROLES
+
+
+def test_subclasses_count_as_their_base(capsys):
+    answer = {**NEW_STACK}
+    answer[next(job for job, name in ROLES.items() if name == "Algorithm")] = DQN
+    answer[next(job for job, name in ROLES.items() if name == "Learner")] = DQNTorchLearner
+    assert check_rllib_roles(answer, exercise="Exercise 0.1")[
+        "computes the loss and updates the weights"
+    ] == ("DQNTorchLearner")
+    assert "correct" in capsys.readouterr().out
+
+
+def test_none_falls_back_to_the_reference(capsys):
+    assert check_rllib_roles(None, exercise="Exercise 0.1") == ROLES
     assert "not done yet" in capsys.readouterr().out
+
+
+def _swapped(first: str, second: str) -> dict:
+    answer = dict(NEW_STACK)
+    jobs = {name: job for job, name in ROLES.items()}
+    answer[jobs[first]], answer[jobs[second]] = answer[jobs[second]], answer[jobs[first]]
+    return answer
 
 
 @pytest.mark.parametrize(
     ("answer", "message"),
     [
-        (gymnasium, "You gave the module 'gymnasium', not its version"),
-        ((1, 2, 2), "the exercise wants the version as one string"),
-        (1.22, "The version should be a string"),
-        (f"gymnasium {GYMNASIUM}", "contains the package name"),
-        (metadata.version("ray"), "is the pinned version of ray, not of gymnasium"),
-        ("0.29.1", "is not the version the course pins for gymnasium"),
-        (f" {GYMNASIUM} ", "has spaces around it"),
+        ([RLModule], "should be a dict {job: class}"),
+        ({}, "No class for the job"),
+        ({**NEW_STACK, "trains": Learner}, "'trains' is not one of the jobs"),
+        ({**NEW_STACK, next(iter(ROLES)): None}, "give a class (or its name)"),
+        (_swapped("RLModule", "Learner"), "Learner is not the class that holds the neural"),
+        (
+            {**NEW_STACK, "computes the loss and updates the weights": Policy},
+            "Policy is the old API stack's",
+        ),
+        (
+            {**NEW_STACK, "holds the neural networks and computes the actions": ModelV2},
+            "ModelV2 is the old API stack's model class",
+        ),
     ],
 )
-def test_wrong_versions_say_what_is_wrong(capsys, answer, message):
-    assert check_pinned_version(answer, exercise="Exercise 0.1") == GYMNASIUM
+def test_wrong_answers_say_what_is_wrong(capsys, answer, message):
+    assert check_rllib_roles(answer, exercise="Exercise 0.1") == ROLES
     out = capsys.readouterr().out
     assert out.startswith("Exercise 0.1: not quite.")
     assert message in out
 
 
-def test_other_packages_and_exercise_names(capsys):
-    ray_version = metadata.version("ray")
-    assert check_pinned_version(ray_version, package="ray", exercise="Exercise 9.9") == ray_version
-    assert capsys.readouterr().out.startswith("Exercise 9.9: correct. ray ")
-    with pytest.raises(ValueError, match="not pinned"):
-        check_pinned_version("1.0", package="requests", exercise="Exercise 0.1")
-
-
+SOLUTIONS = Path(__file__).resolve().parent.parent / "solutions"
 CHECKERS = [
     getattr(module, name)
     for module in (
@@ -72,8 +108,10 @@ CHECKERS = [
 ]
 
 
-def test_there_is_a_checker_per_exercise():
-    assert len(CHECKERS) == 14
+def test_every_checker_is_called_by_a_solution_notebook_and_every_call_exists():
+    sources = "\n".join(path.read_text(encoding="utf-8") for path in SOLUTIONS.glob("*.ipynb"))
+    called = set(re.findall(r"\b(check_\w+)\(", sources))
+    assert called == {checker.__name__ for checker in CHECKERS}
 
 
 @pytest.mark.parametrize("checker", CHECKERS, ids=lambda checker: checker.__name__)

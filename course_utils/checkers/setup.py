@@ -1,76 +1,102 @@
-"""Checkers for notebook 00 (setup and check): reading a pinned version, a one-core Ray."""
+"""Checkers for notebook 00 (setup and check): the new API stack's classes, a one-core Ray."""
 
 from __future__ import annotations
 
 import numbers
-from importlib import metadata
 from typing import Any
 
 from course_utils.checkers.base import ExerciseError, checked, describe, require
-from course_utils.doctor import pinned_requirements
+
+ROLES: dict[str, str] = {
+    "steps the environment and records what happens as episodes": "SingleAgentEnvRunner",
+    "turns the observations into the batch the networks read": "ConnectorV2",
+    "holds the neural networks and computes the actions": "RLModule",
+    "keeps past transitions so they can be learned from again": "EpisodeReplayBuffer",
+    "computes the loss and updates the weights": "Learner",
+    "runs one training iteration: collect, store, update, send the weights back": "Algorithm",
+}
+"""Exercise 0.1's jobs, each with the new-API-stack class that does it (notebook 00)."""
+
+_WHERE = {
+    "SingleAgentEnvRunner": "ray/rllib/env/single_agent_env_runner.py",
+    "ConnectorV2": "ray/rllib/connectors/connector_v2.py",
+    "RLModule": "ray/rllib/core/rl_module/rl_module.py",
+    "EpisodeReplayBuffer": "ray/rllib/utils/replay_buffers/episode_replay_buffer.py",
+    "Learner": "ray/rllib/core/learner/learner.py",
+    "Algorithm": "ray/rllib/algorithms/algorithm.py",
+}
+_OLD_STACK = {
+    "Policy": "the old API stack's bundle of model, loss and action sampling",
+    "ModelV2": "the old API stack's model class (the original blog post's TFModelV2)",
+}
 
 
-def check_pinned_version(answer: Any, *, exercise: str, package: str = "gymnasium") -> str:
-    """Checks the installed version of ``package`` that the learner read, e.g. ``"1.2.2"``.
+def _class_names(value: Any) -> list[str] | None:
+    """The names of the class ``value`` is or names, and of its bases; None if neither.
 
-    The answer must be the version string exactly as ``importlib.metadata.version`` gives
-    it, and it must equal the course's pin in ``pyproject.toml``.
+    A subclass counts as its base: ``DQN`` is an ``Algorithm``, ``DQNTorchLearner`` a
+    ``Learner``.
+    """
+    if isinstance(value, str):
+        return [value.strip()]
+    if isinstance(value, type):
+        return [cls.__name__ for cls in value.__mro__]
+    return None
+
+
+def check_rllib_roles(answer: Any, *, exercise: str) -> dict[str, str]:
+    """Checks which class of RLlib's new API stack the learner gave for each job in ``ROLES``.
+
+    The answer maps every job of ``ROLES`` to a class (the imported class or its name). An
+    old-API-stack class (``Policy``, ``ModelV2``) gets a hint of its own: the course, like
+    RLlib 2.61's default, never uses them.
 
     Args:
-        answer: The version the learner read, or None.
+        answer: ``{job: class}`` for every job in ``ROLES``, or None.
         exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 0.1"``.
-        package: The pinned package whose version is asked.
 
     Returns:
-        The answer if right, otherwise the installed version.
-
-    Raises:
-        ValueError: If the course does not pin ``package``.
+        ``{job: class name}``: the learner's if right, otherwise the reference.
     """
-    pins = pinned_requirements()
-    if package not in pins:
-        raise ValueError(f"{package!r} is not pinned by the course; pinned: {sorted(pins)}.")
-    pinned = pins[package]
 
     def check(value: Any) -> str:
-        if isinstance(value, tuple | list):
+        require(
+            isinstance(value, dict),
+            f"The answer should be a dict {{job: class}}, got {describe(value)}. Hint: fill "
+            "in the dict the cell starts with.",
+        )
+        unknown = [job for job in value if job not in ROLES]
+        if unknown:
             raise ExerciseError(
-                f"You gave a {type(value).__name__} ({describe(value)}); the exercise wants the "
-                "version as one string such as '1.0.0'. Hint: importlib.metadata.version(name) "
-                "returns exactly that."
+                f"{unknown[0]!r} is not one of the jobs. Hint: keep the cell's keys as they "
+                "are and only replace the None values."
             )
-        if hasattr(value, "__version__") and not isinstance(value, str):
-            raise ExerciseError(
-                f"You gave the module {getattr(value, '__name__', value)!r}, not its version. "
-                "Hint: use its __version__ attribute, or importlib.metadata.version(name)."
+        missing = [job for job in ROLES if job not in value]
+        if missing:
+            raise ExerciseError(f"No class for the job {missing[0]!r}. Hint: replace its None.")
+        for job, expected in ROLES.items():
+            names = _class_names(value[job])
+            require(
+                names is not None,
+                f"For {job!r} you gave {describe(value[job])}; give a class (or its name), "
+                "e.g. RLModule.",
             )
-        require(
-            isinstance(value, str),
-            f"The version should be a string such as '1.0.0', got {describe(value)}. "
-            f"Hint: importlib.metadata.version({package!r}).",
-        )
-        text = value.strip()
-        require(
-            package.lower() not in text.lower(),
-            f"{value!r} contains the package name; give the version only, e.g. '1.0.0'.",
-        )
-        others = [name for name, version in pins.items() if version == text and name != package]
-        require(
-            text == pinned or not others,
-            f"{value!r} is the pinned version of {others[0] if others else ''}, not of "
-            f"{package}. Hint: pass {package!r} to importlib.metadata.version.",
-        )
-        require(
-            text == pinned,
-            f"{value!r} is not the version the course pins for {package} ({pinned} in "
-            "pyproject.toml). Hint: read it from the installed package with "
-            f"importlib.metadata.version({package!r}); if that really gives {value!r}, your "
-            "environment drifted: run `make clean lab`.",
-        )
-        require(value == text, f"{value!r} has spaces around it; strip them.")
-        return f"{package} {value} is installed, as pinned."
+            name = names[0]
+            require(
+                name not in _OLD_STACK,
+                f"{name} is {_OLD_STACK.get(name)}. RLlib 2.61 runs the new API stack by "
+                f"default and the course never uses it. Hint: which new-stack class {job}?",
+            )
+            require(
+                expected in names,
+                f"{name} is not the class that {job}. Hint: read the description of each "
+                f"class above the exercise; the class that does is defined in "
+                f"{_WHERE[expected]}.",
+            )
+        return "each job has its new-stack class; notebook 04 shows them working together."
 
-    return checked(exercise, answer, check, lambda: metadata.version(package))
+    result = checked(exercise, answer, check, lambda: dict(ROLES))
+    return {job: _class_names(result[job])[0] for job in ROLES}
 
 
 def check_ray_cpus(answer: Any, *, exercise: str) -> float:
