@@ -1,8 +1,10 @@
 """The running example of the course: CartPole whose observation is a dictionary.
 
-Importing this module registers the Gymnasium id :data:`ENV_ID` (``CartPoleWithDict-v1``),
-so ``gymnasium.make("CartPoleWithDict-v1")`` and RLlib's ``config.environment(ENV_ID)`` work
-in any process that can import ``course_utils``.
+Importing this module registers the Gymnasium id :data:`ENV_ID` (``CartPoleWithDict-v1``) in
+the importing process, so ``gymnasium.make("CartPoleWithDict-v1")`` works there;
+:func:`register_with_rllib` registers the env creator :func:`make_env` with RLlib under the same
+name, so ``config.environment(ENV_ID)`` works in every process of a Ray program. Notebook 02
+builds both registrations by hand first.
 """
 
 from __future__ import annotations
@@ -72,12 +74,18 @@ def dict_observation_space() -> spaces.Dict:
 def to_dict_observation(state: np.ndarray) -> dict[str, np.ndarray]:
     """Splits CartPole's flat ``[x, x_dot, theta, theta_dot]`` into the course's dict.
 
+    The two entries are slices, i.e. views of one float32 array, not copies. That is safe for
+    what :class:`CartPoleWithDict` passes in: ``CartPoleEnv`` returns a new float32 array from
+    every ``reset`` and ``step`` (``np.array(self.state, dtype=np.float32)``) and never writes
+    to it again, so an observation cannot change after it is returned. (Notebook 02 writes the
+    same function as ``split_state``.)
+
     Example:
         >>> to_dict_observation(np.array([1.0, 2.0, 3.0, 4.0]))["pole"]
         array([3., 4.], dtype=float32)
     """
     state = np.asarray(state, dtype=np.float32)
-    return {"cart": state[0:2].copy(), "pole": state[2:4].copy()}
+    return {"cart": state[0:2], "pole": state[2:4]}
 
 
 OBSERVATION_KEYS: tuple[str, ...] = tuple(dict_observation_space())
@@ -281,17 +289,22 @@ def register_env() -> None:
 def make_env(config: Mapping[str, Any] | None = None) -> gym.Env:
     """Creates the registered environment (with its 500-step limit) from an ``env_config``.
 
-    This is the creator RLlib calls on every env runner; see :func:`register_with_rllib`.
+    The env creator that :func:`register_with_rllib` gives RLlib, which calls it with one
+    argument, the ``env_config`` as an ``EnvContext`` (a dict). ``gym.make(ENV_ID)`` works in
+    any process that runs it: RLlib ships this function to its processes by reference to this
+    module, and importing the module there registers :data:`ENV_ID` (notebook 02 explains why
+    an id registered by hand in a notebook does not travel).
     """
     return gym.make(ENV_ID, **dict(config or {}))
 
 
 def register_with_rllib() -> None:
-    """Registers :data:`ENV_ID` in RLlib's (Ray Tune's) registry of env creators.
+    """Registers :func:`make_env` with RLlib (Ray Tune's env registry) under :data:`ENV_ID`.
 
-    Gymnasium's registry lives in one process; RLlib's is shared with every process of the
-    Ray cluster, so remote env runners that never imported this module still find the id (they
-    unpickle :func:`make_env`, which imports ``course_utils.envs`` and so registers it there).
+    ``ray.tune.registry.register_env(ENV_ID, make_env)``, as notebook 02 writes it by hand;
+    ``config.environment(ENV_ID)`` then selects it. Gymnasium's registry lives in one process;
+    RLlib's is stored in Ray's key-value store once Ray starts, so env runners in other
+    processes find the creator too. Calling this again replaces the entry with the same one.
     """
     from ray.tune.registry import register_env as rllib_register_env
 

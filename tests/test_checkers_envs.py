@@ -1,4 +1,4 @@
-"""Tests of the notebook-02 checkers: the dict space, the env class, its registration."""
+"""Tests of the notebook-02 checkers: the dict space, the env class, its two registrations."""
 
 from __future__ import annotations
 
@@ -13,12 +13,15 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+from gymnasium.wrappers import TimeLimit
+from ray.tune.registry import ENV_CREATOR, _global_registry, register_env
 
 from course_utils.checkers import envs as checkers_envs
 from course_utils.checkers.envs import (
     check_dict_env,
     check_observation_space,
     check_registration,
+    check_rllib_registration,
 )
 from course_utils.envs import ENV_ID, CartPoleWithDict, dict_observation_space, to_dict_observation
 
@@ -371,3 +374,113 @@ def test_registration_check_closes_the_env_it_makes(capsys, registered, entry_po
 def test_registration_none_falls_back(capsys):
     assert check_registration(None, exercise="Exercise 2.3") == ENV_ID
     assert "not done yet" in capsys.readouterr().out
+
+
+# --- check_rllib_registration -------------------------------------------------------------
+
+
+@pytest.fixture
+def rllib_registered():
+    """Registers creators with RLlib for one test and removes them afterwards."""
+    names = []
+
+    def register(name, creator):
+        register_env(name, creator)
+        names.append(name)
+        return name
+
+    yield register
+    for name in names:
+        _global_registry.unregister(ENV_CREATOR, name)
+
+
+def good_creator(env_config):
+    return TimeLimit(GoodEnv(**env_config), max_episode_steps=500)
+
+
+def no_argument_creator():
+    return TimeLimit(GoodEnv(), max_episode_steps=500)
+
+
+def keywords_creator(**kwargs):
+    return TimeLimit(GoodEnv(**kwargs), max_episode_steps=500)
+
+
+def test_right_rllib_registration_passes(capsys, rllib_registered):
+    name = rllib_registered("test_dict_cartpole", good_creator)
+    assert check_rllib_registration(name, exercise="Exercise 2.4", env_class=GoodEnv) == name
+    out = capsys.readouterr().out
+    assert out.startswith("Exercise 2.4: correct. RLlib built 'test_dict_cartpole' from its name")
+    assert "a GoodEnv with env_config {'render_mode': 'rgb_array'} applied" in out
+
+
+@pytest.mark.parametrize(
+    ("creator", "message"),
+    [
+        (no_argument_creator, "Your creator takes no argument, but RLlib calls it with one"),
+        (keywords_creator, "Your creator takes only keyword arguments (**kwargs)"),
+        (lambda env_config: GoodEnv, "Your creator returns the class GoodEnv itself"),
+        (lambda env_config: None, "Your creator returns None"),
+        (lambda env_config: TimeLimit(GoodEnv(env_config), 500), "render_mode is the whole"),
+        (lambda env_config: TimeLimit(GoodEnv(), 500), "did not reach the constructor"),
+        (lambda env_config: gym.make("CartPole-v1", **env_config), "as a CartPoleEnv, not your"),
+        (lambda env_config: GoodEnv(**env_config), "RLlib adds no step limit"),
+        (lambda env_config: TimeLimit(GoodEnv(**env_config), 200), "ended after 200 steps"),
+        (lambda env_config: 1 / 0, "could not build 'test_bad_creator': ZeroDivisionError"),
+    ],
+)
+def test_rllib_creator_mistakes_get_their_own_hint(capsys, rllib_registered, creator, message):
+    name = rllib_registered("test_bad_creator", creator)
+    assert check_rllib_registration(name, exercise="Exercise 2.4", env_class=GoodEnv) == ENV_ID
+    out = capsys.readouterr().out
+    assert out.startswith("Exercise 2.4: not quite.")
+    assert message in out, out
+
+
+def test_creator_needing_a_gym_id_of_this_process_is_caught(capsys, registered, rllib_registered):
+    env_id = registered("TestOnlyHere-v0", entry_point=GoodEnv, max_episode_steps=500)
+    name = rllib_registered("test_gym_make_creator", lambda env_config: gym.make(env_id))
+    before = dict(gym.registry)
+    assert check_rllib_registration(name, exercise="Exercise 2.4", env_class=GoodEnv) == ENV_ID
+    assert "a Gymnasium id registered in this notebook" in capsys.readouterr().out
+    # The ids hidden during the check are back, as they were.
+    assert all(
+        gym.registry.get(key) is spec
+        for key, spec in before.items()
+        if key != "rllib-single-agent-env-v0"
+    )
+
+
+@pytest.mark.parametrize(
+    ("answer", "message"),
+    [
+        (good_creator, "You passed function"),
+        (3, "Expected the name you passed to register_env"),
+        (ENV_ID, "is the course's own registration"),
+        ("test_never_registered", "RLlib's registry has no env 'test_never_registered'"),
+        ("CartPole-v1", "'CartPole-v1' is a Gymnasium id (gym.register), not a name in RLlib's"),
+    ],
+)
+def test_rllib_answers_that_are_not_a_registered_name(capsys, answer, message):
+    assert check_rllib_registration(answer, exercise="Exercise 2.4", env_class=GoodEnv) == ENV_ID
+    assert message in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("config_reaches_env", "right"), [(True, True), (False, False)])
+def test_rllib_check_closes_the_env_rllib_made(capsys, rllib_registered, config_reaches_env, right):
+    CountsCloses.closed = 0
+
+    def creator(env_config):
+        return TimeLimit(CountsCloses(**(env_config if config_reaches_env else {})), 500)
+
+    name = rllib_registered("test_closes_dict_cartpole", creator)
+    check_rllib_registration(name, exercise="Exercise 2.4", env_class=CountsCloses)
+    assert ("Exercise 2.4: correct." in capsys.readouterr().out) is right
+    assert CountsCloses.closed == 1
+
+
+def test_rllib_registration_none_registers_the_reference(capsys):
+    _global_registry.unregister(ENV_CREATOR, ENV_ID)
+    assert check_rllib_registration(None, exercise="Exercise 2.4", env_class=GoodEnv) == ENV_ID
+    assert "not done yet" in capsys.readouterr().out
+    assert _global_registry.contains(ENV_CREATOR, ENV_ID)

@@ -238,15 +238,26 @@ def test_every_observation_of_an_episode_is_in_the_space() -> None:
     environment.close()
 
 
-def test_to_dict_observation_splits_and_copies() -> None:
-    """The flat state splits into float32 cart/pole arrays that do not alias the input."""
-    state = np.array([1.0, 2.0, 3.0, 4.0])
-    observation = to_dict_observation(state)
+def test_to_dict_observation_splits_into_float32_pairs() -> None:
+    """The flat state splits into float32 cart/pole arrays, whatever the input's dtype."""
+    observation = to_dict_observation(np.array([1.0, 2.0, 3.0, 4.0]))
     np.testing.assert_array_equal(observation["cart"], [1.0, 2.0])
     np.testing.assert_array_equal(observation["pole"], [3.0, 4.0])
-    state32 = state.astype(np.float32)
-    to_dict_observation(state32)["cart"][0] = 99.0
-    assert state32[0] == 1.0
+    assert observation["cart"].dtype == observation["pole"].dtype == np.float32
+
+
+def test_observations_do_not_change_after_they_are_returned(env: CartPoleWithDict) -> None:
+    """The uncopied slices are safe: an observation kept from one step (as a replay buffer keeps
+    it) is unchanged by the steps after it, because CartPoleEnv returns a new array each time."""
+    kept = [env.reset(seed=4)[0]]
+    snapshots = [{key: value.copy() for key, value in kept[0].items()}]
+    for action in (0, 1, 1, 0, 1, 0):
+        observation = env.step(action)[0]
+        kept.append(observation)
+        snapshots.append({key: value.copy() for key, value in observation.items()})
+    for observation, snapshot in zip(kept, snapshots, strict=True):
+        for key in snapshot:
+            np.testing.assert_array_equal(observation[key], snapshot[key])
 
 
 def _assert_rgb_frame(frame: object) -> None:

@@ -1,9 +1,10 @@
-"""Checkers for notebook 02 (the dict CartPole): its space, the env class, its registration."""
+"""Checkers for notebook 02 (the dict CartPole): its space, the env class, its registrations."""
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Mapping
+import inspect
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -22,13 +23,22 @@ from course_utils.envs import (
     CartPoleWithDict,
     dict_observation_space,
     headless_sdl_defaults,
+    register_with_rllib,
 )
 
 BOUND_TOLERANCE = 1e-3
 """How far a typed bound (0.418) may be from the exact one (0.41887...)."""
 
 REGISTRATION_TEST_STEPS = 600
-"""Steps the registration check tries, more than the 500 at which the id must truncate."""
+"""Steps the registration checks try, more than the 500 at which the env must truncate."""
+
+RLLIB_TEST_ENV_CONFIG = {"render_mode": "rgb_array"}
+"""The ``env_config`` the RLlib registration check passes: a constructor argument of CartPole
+whose arrival it can see on the env (``env.render_mode``)."""
+
+RLLIB_ENV_ID = "rllib-single-agent-env-v0"
+"""The Gymnasium id under which RLlib's env runner registers a creator before it makes the env
+(``ray/rllib/env/single_agent_env_runner.py``, ``make_env``)."""
 
 _BOUNDS = {
     "cart": ("position", CART_X_LIMIT, CART_X_THRESHOLD),
@@ -81,9 +91,10 @@ def _require_float32_pair_box(key: str, box: Any) -> None:
     )
     require(
         box.dtype == np.float32,
-        f"space[{key!r}] has dtype {box.dtype}; CartPole computes and returns float32 "
-        "numbers, and RLlib sizes its buffers from the space. Hint: pass dtype=np.float32 "
-        "(and float32 low/high arrays) to the Box.",
+        f"space[{key!r}] has dtype {box.dtype}, but the space must say what the env returns: "
+        "CartPole computes in float64 and returns float32 arrays (Gymnasium's env checker "
+        "warns when the dtypes differ). Hint: pass dtype=np.float32 (and float32 low/high "
+        "arrays) to the Box.",
     )
 
 
@@ -366,9 +377,14 @@ def _balancing_policy(observation: Mapping[str, np.ndarray]) -> int:
     return int(theta + 0.5 * theta_dot + 0.05 * x + 0.1 * x_dot > 0)
 
 
-def _require_truncated_at_the_limit(env: gym.Env, env_id: str) -> None:
-    """Raises unless a balancing controller's episode in ``env`` is truncated at 500 steps."""
-    made = f"gym.make({env_id!r})"
+def _require_truncated_at_the_limit(env: gym.Env, made: str, hint: str) -> None:
+    """Raises unless a balancing controller's episode in ``env`` is truncated at 500 steps.
+
+    Args:
+        env: The environment to play.
+        made: How the env was made, for the messages, e.g. ``"gym.make('X-v0')"``.
+        hint: The fix to suggest if the episode does not end by truncation at step 500.
+    """
     steps, terminated, truncated = 0, False, False
     try:
         obs, _ = env.reset(seed=0)
@@ -384,9 +400,9 @@ def _require_truncated_at_the_limit(env: gym.Env, env_id: str) -> None:
         ) from error
     require(
         truncated and not terminated and steps == MAX_EPISODE_STEPS,
-        f"A balancing controller's episode ended after {steps} steps with "
+        f"A balancing controller's episode of {made} ended after {steps} steps with "
         f"terminated={terminated}, truncated={truncated}; it should be truncated at "
-        f"exactly {MAX_EPISODE_STEPS}. Hint: the entry point must be a dict CartPole.",
+        f"exactly {MAX_EPISODE_STEPS}. Hint: {hint}",
     )
 
 
@@ -436,10 +452,249 @@ def check_registration(answer: Any, *, exercise: str) -> str:
                 "entry_point (your class, or 'module:ClassName')."
             ) from error
         with contextlib.closing(env):
-            _require_truncated_at_the_limit(env, env_id)
+            _require_truncated_at_the_limit(
+                env, f"gym.make({env_id!r})", "the entry point must be a dict CartPole."
+            )
         return (
             f"{env_id!r} makes a dict CartPole whose episodes are truncated at "
             f"{MAX_EPISODE_STEPS} steps."
         )
 
     return checked(exercise, answer, check, lambda: ENV_ID)
+
+
+# --- Exercise 2.4: the registration with RLlib ---------------------------------------------
+
+
+def _rllib_creator(name: str) -> Callable | None:
+    """The env creator registered with RLlib under ``name``, or None if there is none."""
+    # RLlib's env runner reads this registry the same way (single_agent_env_runner.py, make_env).
+    from ray.tune.registry import ENV_CREATOR, _global_registry
+
+    if not _global_registry.contains(ENV_CREATOR, name):
+        return None
+    return _global_registry.get(ENV_CREATOR, name)
+
+
+@contextlib.contextmanager
+def _only_ids_other_processes_know() -> Iterator[set[str]]:
+    """Hides, for the block, the Gymnasium ids registered with a class or function as entry point.
+
+    ``gym.register(id=..., entry_point=SomeClass)`` adds the id to this process's registry only;
+    Ray's other processes (remote env runners) never ran that line, so a creator that needs the
+    id fails there. Hiding these ids makes it fail here too, where the checker can explain it.
+    Ids with an import path as entry point stay: importing a module may register them
+    everywhere, as ``course_utils.envs`` does. RLlib re-registers its own id at every build.
+
+    Yields:
+        The names (ids without version) of the hidden ids.
+    """
+    hidden = {
+        env_id: spec
+        for env_id, spec in gym.registry.items()
+        if not isinstance(spec.entry_point, str)
+    }
+    for env_id in hidden:
+        del gym.registry[env_id]
+    try:
+        yield {spec.name for env_id, spec in hidden.items() if env_id != RLLIB_ENV_ID}
+    finally:
+        for env_id, spec in hidden.items():
+            gym.registry.setdefault(env_id, spec)
+
+
+def _env_runner_from_name(name: str) -> Any:
+    """RLlib's env runner for ``config.environment(name, env_config=RLLIB_TEST_ENV_CONFIG)``.
+
+    Built as ``config.build_algo()`` builds its local env runner (worker_index 0, no remote
+    runners; ray/rllib/env/env_runner_group.py), in this process and without Ray: it looks the
+    name up in RLlib's registry and calls the creator with an ``EnvContext``.
+    """
+    from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+    from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
+
+    config = AlgorithmConfig().environment(name, env_config=dict(RLLIB_TEST_ENV_CONFIG))
+    return SingleAgentEnvRunner(config=config, worker_index=0, num_workers=0)
+
+
+_CREATOR_SHAPE = (
+    "def make_my_env(env_config): return TimeLimit(MyCartPoleWithDict(**env_config), "
+    f"max_episode_steps={MAX_EPISODE_STEPS})"
+)
+"""The creator the hints suggest, as notebook 02's exercise writes it."""
+
+
+def _creator_error(name: str, creator: Callable, error: Exception, hidden: set[str]) -> str:
+    """Explains why RLlib could not build the env from ``name``: the message of the verdict."""
+    failed = f"RLlib could not build {name!r}: {type(error).__name__}: {str(error).rstrip('.')}."
+    if isinstance(error, gym.error.Error) and any(
+        f"`{id_name}`" in str(error) for id_name in hidden
+    ):
+        return (
+            f"{failed} Your creator makes an env from a Gymnasium id registered in this "
+            "notebook. That works in this process only: Ray's other processes (remote env "
+            "runners) never ran your gym.register, so the id does not exist there. Hint: build "
+            f"the env from your class, which Ray ships with the creator: {_CREATOR_SHAPE}."
+        )
+    try:
+        parameters = list(inspect.signature(creator).parameters.values())
+    except (TypeError, ValueError):  # a callable without a signature: nothing to add
+        parameters = None
+    positional = (
+        inspect.Parameter.POSITIONAL_ONLY,
+        inspect.Parameter.POSITIONAL_OR_KEYWORD,
+        inspect.Parameter.VAR_POSITIONAL,
+    )
+    if parameters is not None and not any(p.kind in positional for p in parameters):
+        takes = (
+            "only keyword arguments (**kwargs)"
+            if any(p.kind == inspect.Parameter.VAR_KEYWORD for p in parameters)
+            else "no argument"
+        )
+        return (
+            f"{failed} Your creator takes {takes}, but RLlib calls it with one positional "
+            "argument, the env_config (an EnvContext, a dict). Hint: "
+            f"{_CREATOR_SHAPE}."
+        )
+    from ray.rllib.env.env_context import EnvContext
+
+    try:
+        made = creator(EnvContext(dict(RLLIB_TEST_ENV_CONFIG), worker_index=0, num_workers=0))
+    except Exception:  # the learner's creator: RLlib's error above already says what it raised
+        return failed
+    if isinstance(made, type):
+        return (
+            f"{failed} Your creator returns the class {made.__name__} itself; RLlib needs a new "
+            f"environment, an instance. Hint: call the class: {_CREATOR_SHAPE}."
+        )
+    if made is None:
+        return f"{failed} Your creator returns None. Hint: end it with return, {_CREATOR_SHAPE}."
+    if isinstance(made, gym.Env):
+        made.close()
+    return failed
+
+
+def _require_registered_with_rllib(name: Any) -> Callable:
+    """Raises unless ``name`` is a new name in RLlib's env registry; returns its creator."""
+    require(
+        not callable(name),
+        f"You passed {describe(name)}, not a name. Hint: pass the name you gave "
+        "register_env, e.g. 'my_dict_cartpole', and register_env(name, creator) first.",
+    )
+    require(
+        isinstance(name, str),
+        f"Expected the name you passed to register_env (a string like 'my_dict_cartpole'), "
+        f"got {describe(name)}.",
+    )
+    require(
+        name != ENV_ID,
+        f"{ENV_ID!r} is the course's own registration. Hint: register your creator under a "
+        "new name, e.g. register_env('my_dict_cartpole', make_my_env).",
+    )
+    creator = _rllib_creator(name)
+    require(
+        not (creator is None and name in gym.registry),
+        f"{name!r} is a Gymnasium id (gym.register), not a name in RLlib's registry. RLlib "
+        "falls back to gym.make for names it does not know, which works only in a process "
+        "that registered the id: not in Ray's other processes. Hint: from "
+        "ray.tune.registry import register_env; register_env(name, creator), with a creator "
+        "that takes the env_config.",
+    )
+    require(
+        creator is not None,
+        f"RLlib's registry has no env {name!r}. Hint: call register_env({name!r}, creator) "
+        "before the check (names are case-sensitive).",
+    )
+    return creator
+
+
+def _require_rllib_env(name: str, env: gym.Env, env_class: type) -> None:
+    """Raises unless RLlib's ``env`` is ``env_class`` built with the test ``env_config``."""
+    inner = env.unwrapped
+    require(
+        isinstance(inner, env_class),
+        f"RLlib built {name!r} as a {type(inner).__name__}, not your {env_class.__name__}. "
+        f"Hint: the creator builds your class: {_CREATOR_SHAPE}.",
+    )
+    render_mode = getattr(inner, "render_mode", None)
+    checked_with = f"Checked with env_config={RLLIB_TEST_ENV_CONFIG}, the env's render_mode is"
+    if isinstance(render_mode, Mapping):
+        raise ExerciseError(
+            f"{checked_with} the whole env_config, {dict(render_mode)}: the creator passed it "
+            "as the constructor's first argument. Hint: unpack it into keywords, "
+            f"{env_class.__name__}(**env_config)."
+        )
+    require(
+        render_mode == RLLIB_TEST_ENV_CONFIG["render_mode"],
+        f"{checked_with} {render_mode!r}: the env_config did not reach the constructor. Hint: "
+        f"pass it on, {env_class.__name__}(**env_config).",
+    )
+
+
+def _require_rllib_samples_dicts(name: str, runner: Any) -> None:
+    """Raises unless an episode RLlib samples from ``runner`` has dict observations in the space."""
+    space = runner.env.single_observation_space
+    (episode,) = runner.sample(num_episodes=1, random_actions=True)
+    for index in range(len(episode) + 1):
+        obs = episode.get_observations(index)
+        require(
+            isinstance(obs, Mapping) and space.contains(obs),
+            f"Observation {index} of an episode RLlib sampled from {name!r} is {describe(obs)}, "
+            f"not a dict in the space {space}. Hint: the creator builds your dict CartPole.",
+        )
+
+
+def check_rllib_registration(answer: Any, *, exercise: str, env_class: type) -> str:
+    """Checks a name the learner registered with RLlib by having RLlib build the env from it.
+
+    As training does: RLlib's env runner (the local one ``config.build_algo()`` makes) gets
+    ``config.environment(name, env_config={"render_mode": "rgb_array"})``, finds the creator in
+    RLlib's registry and calls it with the ``EnvContext``; no Ray cluster is needed. Then the
+    env must be ``env_class`` with the env_config applied, an episode RLlib samples must hold
+    dict observations in the space, and a balancing controller's episode must be truncated at
+    500 steps. Gymnasium ids registered in this process with a class as entry point are hidden
+    while RLlib builds the env, because a creator that needs them fails on remote env runners.
+    Typical mistakes get their own hint: a creator without an argument or with only
+    ``**kwargs``, one that returns the class, a name not registered or registered with
+    ``gym.register``, an ignored or unpacked-wrong env_config, no step limit.
+
+    Args:
+        answer: The name the learner passed to ``register_env``, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 2.4"``.
+        env_class: The class the creator should build (the learner's from Exercise 2.2).
+
+    Returns:
+        The answer if right, otherwise :data:`course_utils.envs.ENV_ID`, registered with RLlib
+        by :func:`course_utils.envs.register_with_rllib`.
+    """
+
+    def check(name: Any) -> str:
+        creator = _require_registered_with_rllib(name)
+        with _only_ids_other_processes_know() as hidden:
+            try:
+                runner = _env_runner_from_name(name)
+            except Exception as error:  # the learner's creator, called by RLlib: explain it
+                raise ExerciseError(_creator_error(name, creator, error, hidden)) from error
+        try:
+            env = runner.env.unwrapped.envs[0]
+            _require_rllib_env(name, env, env_class)
+            _require_rllib_samples_dicts(name, runner)
+            _require_truncated_at_the_limit(
+                env,
+                f"RLlib's env {name!r}",
+                "RLlib adds no step limit, and the class has none of its own (gym.make adds "
+                f"one only for a registered id): the creator adds it, {_CREATOR_SHAPE}.",
+            )
+        finally:
+            runner.stop()
+        return (
+            f"RLlib built {name!r} from its name: a {env_class.__name__} with env_config "
+            f"{RLLIB_TEST_ENV_CONFIG} applied, dict observations in its space, episodes "
+            f"truncated at {MAX_EPISODE_STEPS} steps."
+        )
+
+    def reference() -> str:
+        register_with_rllib()
+        return ENV_ID
+
+    return checked(exercise, answer, check, reference)
