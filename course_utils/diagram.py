@@ -50,6 +50,8 @@ def _box_text(stage: Stage) -> str:
 def draw_network_diagram(rl_module: nn.Module, *, title: str | None = None) -> Figure:
     """Draws a DQN RLModule as boxes (stages, layers, parameter counts) joined by arrows.
 
+    Notebook 03 draws the dict model and the flattened baseline with it.
+
     Args:
         rl_module: A DQN RLModule, see :func:`course_utils.models.describe_network`.
         title: Figure title; by default the module's class and its parameter count.

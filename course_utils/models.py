@@ -1,9 +1,10 @@
 """A DQN model that reads a dictionary observation without flattening it.
 
 RLlib (2.61, new API stack) builds DQN's network from a *Catalog*: an encoder that turns the
-observation into a latent vector, and Q heads on top. Its default catalog only knows flat
-observations (a 1-D Box gets an MLP, a 3-D Box a CNN) and raises for a ``Dict`` space, so the
-usual advice is to flatten the dict first. This module keeps the dict instead:
+observation into a latent vector, and Q heads on top. Its default catalog has an encoder for a
+1-D Box (an MLP) and a 3-D Box (a CNN) and raises for a ``Dict`` space; RLlib's built-in
+remedy is to flatten the dict with the ``FlattenObservations`` connector. This module keeps the
+dict instead:
 
     obs["cart"] -> branch MLP --\\
                                  concat -> trunk MLP -> latent -> DQN's Q heads
@@ -12,9 +13,12 @@ usual advice is to flatten the dict first. This module keeps the dict instead:
 - :func:`branch_config` picks each key's sub-network from that key's space.
 - :class:`DictEncoderConfig` / :class:`DictEncoder`: the branches plus the shared trunk.
 - :class:`DictDQNCatalog`: DQN's catalog with the dict encoder; DQN's own Q heads (dueling,
-  double-Q, n-step, distributional) are untouched.
+  distributional) are untouched, and so is what is not the catalog's (double-Q in the loss,
+  n-step returns in replay, the target network in the module).
 - :func:`configure_model`: one switch between this model and RLlib's flattened baseline
   (the ``FlattenObservations`` connector plus RLlib's default MLP).
+- :func:`build_module_from_config`: the RLModule an algorithm built from a config would use,
+  built the way RLlib builds it, without Ray.
 """
 
 from __future__ import annotations
@@ -31,15 +35,20 @@ from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.rllib.algorithms.dqn.default_dqn_rl_module import DefaultDQNRLModule
 from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
 from ray.rllib.connectors.env_to_module import FlattenObservations
+from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.models.base import ENCODER_OUT, Encoder, Model
 from ray.rllib.core.models.catalog import Catalog
 from ray.rllib.core.models.configs import CNNEncoderConfig, MLPEncoderConfig, ModelConfig
 from ray.rllib.core.models.torch.base import TorchModel
 from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
-from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.core.rl_module.rl_module import RLModule, RLModuleSpec
 from ray.rllib.utils.annotations import override
 from torch import nn
+
+DICT_ENCODER_KEYS = ("branch_hiddens", "branch_activation", "trunk_hiddens", "trunk_activation")
+"""The model-config keys the dict encoder reads beyond RLlib's own ``DefaultModelConfig`` keys
+(of those it reads ``conv_filters`` and ``conv_activation``, for image keys)."""
 
 SUPPORTED_SUBSPACES = (
     "a 1-D Box (encoded by an MLP) or a 3-D Box of shape (height, width, channels) "
@@ -50,6 +59,8 @@ SUPPORTED_SUBSPACES = (
 
 def branch_config(key: str, space: gym.Space, model_config: Mapping[str, Any]) -> ModelConfig:
     """Returns the RLlib encoder config for one observation key, chosen from its space.
+
+    Notebook 03 has the learner write one by hand (Exercise 3.1), then shows this for every key.
 
     Args:
         key: The observation key, named in errors.
@@ -102,6 +113,10 @@ def branch_config(key: str, space: gym.Space, model_config: Mapping[str, Any]) -
 class DictEncoderConfig(ModelConfig):
     """Configuration of :class:`DictEncoder`: one branch per key, then a shared trunk.
 
+    RLlib's ``ModelConfig`` contract (notebook 03 shows this class): a catalog returns the
+    config, reads its ``output_dims`` as the latent size the heads are built for, and calls
+    ``build(framework)`` when the module needs the network.
+
     Attributes:
         branch_configs: One RLlib encoder config per observation key, in the space's key order.
         trunk_hidden_dims: Widths of the trunk's layers after the concatenation; the last one
@@ -121,10 +136,12 @@ class DictEncoderConfig(ModelConfig):
     @property
     @override(ModelConfig)
     def output_dims(self) -> tuple[int]:
+        """The latent size: the catalog sizes DQN's Q heads' input from it."""
         return (self.trunk_hidden_dims[-1] if self.trunk_hidden_dims else self.concat_dim,)
 
     @override(ModelConfig)
     def build(self, framework: str = "torch") -> DictEncoder:
+        """Builds the network; RLlib calls it through ``catalog.build_encoder(framework)``."""
         if framework != "torch":
             raise ValueError(
                 f"The dict encoder is written in PyTorch; got framework={framework!r}."
@@ -134,6 +151,8 @@ class DictEncoderConfig(ModelConfig):
 
 class DictEncoder(TorchModel, Encoder):
     """Encodes a dict observation key by key, then mixes the features in a shared trunk.
+
+    Notebook 03 shows this class; Exercise 3.2 writes the same idea in plain PyTorch.
 
     Its input is RLlib's batch, ``{Columns.OBS: {"cart": Tensor[B, 2], "pole": Tensor[B, 2]}}``;
     its output ``{ENCODER_OUT: Tensor[B, latent]}`` feeds DQN's Q heads.
@@ -195,6 +214,9 @@ def dict_encoder_config(
 ) -> DictEncoderConfig:
     """Builds the :class:`DictEncoderConfig` for a ``Dict`` observation space.
 
+    What a catalog's ``_get_encoder_config`` returns (:class:`DictDQNCatalog`, and the
+    learner's catalog in notebook 03's Exercise 3.3).
+
     Args:
         observation_space: A ``spaces.Dict`` whose values :func:`branch_config` supports.
         model_config: Reads ``branch_hiddens``, ``branch_activation``, ``trunk_hiddens``,
@@ -224,9 +246,12 @@ def dict_encoder_config(
 class DictDQNCatalog(DQNCatalog):
     """DQN's catalog, with the :class:`DictEncoder` in place of RLlib's default encoder.
 
-    DQN asks its catalog for an encoder (and a copy of it as the target network) and for the
-    Q heads; only the encoder changes here, so dueling, double-Q, n-step and distributional
-    Q-learning work as with RLlib's own model.
+    The finished version of notebook 03's catalog exercise. DQN's RLModule asks its catalog
+    for the encoder and the Q heads (advantage, and value when dueling); only the encoder
+    changes here. What is not the catalog's works as with RLlib's own model: double-Q is a
+    branch of the loss, n-step returns are made when replay is sampled, and the target
+    network is a copy of the encoder and heads that the module makes
+    (``make_target_networks``) when the learner is built.
 
     Example:
         >>> from course_utils.envs import dict_observation_space
@@ -273,6 +298,9 @@ def configure_model(
 ) -> AlgorithmConfig:
     """Puts the dict model, or RLlib's flattened baseline, into a DQN config (in place).
 
+    The finished version of notebook 03's ``config.rl_module(...)`` exercise; notebook 04's
+    training config (``course_utils.training.build_config``) calls it.
+
     Both variants get the same layer widths, so a comparison measures the structure, not
     the size: the flattened MLP's first layers are as wide as all branches side by side
     (``len(keys) * width``) and its later layers are the trunk.
@@ -316,6 +344,51 @@ def configure_model(
         },
     )
     return config
+
+
+def rl_module_spaces(
+    config: AlgorithmConfig, env: gym.Env
+) -> dict[str, tuple[gym.Space, gym.Space]]:
+    """The spaces RLlib builds a config's RLModule for: what the env-to-module pipeline hands it.
+
+    RLlib's env runner builds the config's env-to-module connector pipeline and reports the
+    pipeline's output observation space: the env's ``Dict`` for the dict model, the
+    ``FlattenObservations`` connector's ``Box`` for the flattened baseline.
+
+    Args:
+        config: The algorithm config.
+        env: An environment of the config's env (only its spaces are read).
+
+    Returns:
+        ``{DEFAULT_MODULE_ID: (observation_space, action_space)}``, the ``spaces`` argument of
+        ``config.get_rl_module_spec``.
+    """
+    pipeline = config.build_env_to_module_connector(env=env)
+    return {DEFAULT_MODULE_ID: (pipeline.observation_space, env.action_space)}
+
+
+def build_module_from_config(config: AlgorithmConfig, env: gym.Env) -> RLModule:
+    """Builds the RLModule an algorithm built from ``config`` would use, without Ray.
+
+    RLlib's own construction: the spaces from :func:`rl_module_spaces`, then
+    ``config.get_rl_module_spec(spaces=...)``, which fills in the module class, the catalog
+    and the model config the config sets, then ``build()``. Notebook 03 does these steps in
+    plain view, and its checker of the ``config.rl_module(...)`` exercise calls this.
+
+    Args:
+        config: The algorithm config.
+        env: An environment of the config's env (only its spaces are read).
+
+    Example:
+        >>> from ray.rllib.algorithms.dqn import DQNConfig
+        >>> from course_utils.envs import ENV_ID, dict_observation_space
+        >>> config = configure_model(DQNConfig().environment(ENV_ID), dict_observation_space())
+        >>> env = gym.make(ENV_ID)
+        >>> type(build_module_from_config(config, env).encoder).__name__
+        'DictEncoder'
+        >>> env.close()
+    """
+    return config.get_rl_module_spec(spaces=rl_module_spaces(config, env)).build()
 
 
 # --- Inspecting a built DQN module: its stages and their sizes ------------------------------
@@ -437,6 +510,9 @@ def _stage(name: str, module: nn.Module, kind: str) -> Stage:
 
 def describe_network(rl_module: DefaultDQNRLModule) -> NetworkDescription:
     """Lists the stages of a DQN RLModule, e.g. ``algo.get_module()``.
+
+    Notebook 03 prints them with their parameter counts, and its checkers compare two
+    modules by them; :func:`~course_utils.diagram.draw_network_diagram` draws them.
 
     Args:
         rl_module: RLlib's DQN module (``DefaultDQNTorchRLModule``), with the course's

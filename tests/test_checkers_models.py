@@ -4,19 +4,30 @@ from __future__ import annotations
 
 import pytest
 import torch
+from gymnasium import spaces
+from ray.rllib.algorithms.dqn import DQNConfig
+from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
+from ray.rllib.algorithms.ppo import PPOConfig
+from ray.rllib.connectors.env_to_module import FlattenObservations
+from ray.rllib.core.models.catalog import Catalog
 from ray.rllib.core.models.configs import CNNEncoderConfig, MLPEncoderConfig
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.utils.annotations import override
 from torch import nn
 
 from course_utils.checkers.models import (
+    PROBE_MODEL_CONFIG,
     ReferencePerKeyEncoder,
     check_branch_config,
+    check_catalog,
     check_dict_encoder,
-    check_parameter_count,
+    check_dqn_config,
 )
-from course_utils.envs import dict_observation_space
-from course_utils.training import DQNSettings, build_module
+from course_utils.envs import ENV_ID, dict_observation_space
+from course_utils.models import DictDQNCatalog, configure_model, dict_encoder_config
 
 SPACE = dict_observation_space()
+ACTIONS = spaces.Discrete(2)
 FALLBACK = "The notebook goes on with the reference solution"
 
 
@@ -206,47 +217,219 @@ def test_encoder_tracker_does_not_flag_views_of_one_key(capsys):
 # --- Exercise 3.3 ---------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def rl_module():
-    # Explicit widths, so the count below does not move when the course's defaults are tuned.
-    return build_module(DQNSettings(branch_hiddens=(32,), trunk_hiddens=(64,), head_hiddens=()))
+class RightCatalog(DQNCatalog):
+    @classmethod
+    @override(Catalog)
+    def _get_encoder_config(cls, observation_space, model_config_dict, action_space=None):
+        return dict_encoder_config(observation_space, model_config_dict)
 
 
-# 2 branches of Linear(2 -> 32), trunk Linear(64 -> 64), A head Linear(64 -> 2), V Linear(64 -> 1)
-TOTAL = 2 * (2 * 32 + 32) + (64 * 64 + 64) + (64 * 2 + 2) + (64 + 1)
+class PlainMethod(DQNCatalog):
+    def _get_encoder_config(self, observation_space, model_config_dict, action_space=None):
+        return dict_encoder_config(observation_space, model_config_dict)
 
 
-def test_count_right_answer_passes(rl_module, capsys):
-    assert check_parameter_count(TOTAL, rl_module=rl_module, exercise="Exercise 3.3") == TOTAL
-    assert printed(capsys) == "Exercise 3.3: correct. 4,547 trainable parameters.\n"
+class OverridesBuildEncoderOnly(DQNCatalog):
+    def build_encoder(self, framework):
+        return dict_encoder_config(self.observation_space, self._model_config_dict).build()
 
 
-def test_count_none_falls_back(rl_module, capsys):
-    assert check_parameter_count(None, rl_module=rl_module, exercise="Exercise 3.3") == TOTAL
-    assert "not done yet" in printed(capsys)
+class OwnParameterNames(DQNCatalog):
+    @classmethod
+    def _get_encoder_config(cls, obs_space, model_config):
+        return dict_encoder_config(obs_space, model_config)
+
+
+class ReturnsNetwork(DQNCatalog):
+    @classmethod
+    def _get_encoder_config(cls, observation_space, model_config_dict, action_space=None):
+        return dict_encoder_config(observation_space, model_config_dict).build()
+
+
+class ReturnsNothing(DQNCatalog):
+    @classmethod
+    def _get_encoder_config(cls, observation_space, model_config_dict, action_space=None):
+        dict_encoder_config(observation_space, model_config_dict)
+
+
+class ReturnsFlatMLP(DQNCatalog):
+    @classmethod
+    def _get_encoder_config(cls, observation_space, model_config_dict, action_space=None):
+        return MLPEncoderConfig(input_dims=(4,), hidden_layer_dims=[], output_layer_dim=16)
+
+
+class IgnoresModelConfig(DQNCatalog):
+    @classmethod
+    def _get_encoder_config(cls, observation_space, model_config_dict, action_space=None):
+        return dict_encoder_config(observation_space, {"trunk_hiddens": [256]})
+
+
+class IgnoresBranchWidths(DQNCatalog):
+    @classmethod
+    def _get_encoder_config(cls, observation_space, model_config_dict, action_space=None):
+        trunk = model_config_dict["trunk_hiddens"]
+        return dict_encoder_config(observation_space, {"trunk_hiddens": trunk})
+
+
+class BaseCatalogOnly(Catalog):
+    @classmethod
+    def _get_encoder_config(cls, observation_space, model_config_dict, action_space=None):
+        return dict_encoder_config(observation_space, model_config_dict)
+
+
+def check_catalog_class(answer, capsys):
+    result = check_catalog(
+        answer, observation_space=SPACE, action_space=ACTIONS, exercise="Exercise 3.3"
+    )
+    return result, printed(capsys)
+
+
+@pytest.mark.parametrize("answer", [RightCatalog, DictDQNCatalog], ids=["learner", "course"])
+def test_catalog_right_answer_passes(answer, capsys):
+    result, out = check_catalog_class(answer, capsys)
+    assert result is answer
+    assert out.startswith(
+        f"Exercise 3.3: correct. RLlib builds DQN's module from {answer.__name__}"
+    )
+    assert "Q-values of shape (8, 2)" in out
+
+
+def test_catalog_none_falls_back_to_the_course_catalog(capsys):
+    result, out = check_catalog_class(None, capsys)
+    assert "not done yet" in out
+    assert result is DictDQNCatalog
 
 
 @pytest.mark.parametrize(
     ("answer", "message"),
     [
-        (TOTAL - (2 * 32 + 64 + 2 + 1), "counts the weights but not the biases"),
-        (TOTAL - 65, "leaves out the value head"),
-        (2 * TOTAL, "counts the network twice"),
-        (TOTAL + 10, "more than the module's count by 10"),
-        (float(TOTAL), "Expected a whole number"),
+        (PlainMethod, "is a plain method; RLlib declares it a classmethod"),
+        (OverridesBuildEncoderOnly, "No default encoder config for obs space=Dict"),
+        (DQNCatalog, "does not override _get_encoder_config"),
+        (OwnParameterNames, "by keyword, and your signature does not take that"),
+        (ReturnsNetwork, "returns a built network (DictEncoder)"),
+        (ReturnsNothing, "is the return statement missing?"),
+        (ReturnsFlatMLP, "returns a MLPEncoderConfig, an encoder of one array"),
+        (IgnoresModelConfig, "the catalog does not read the model config"),
+        (IgnoresBranchWidths, "the module's cart branch is Linear 2→32, ReLU"),
+        (BaseCatalogOnly, "not DQNCatalog"),
+        (nn.Linear, "not an RLlib catalog"),
+        ("DictDQNCatalog", "Expected a catalog class"),
     ],
 )
-def test_count_mistakes_get_their_message(rl_module, answer, message, capsys):
-    assert check_parameter_count(answer, rl_module=rl_module, exercise="Exercise 3.3") == TOTAL
-    out = printed(capsys)
-    assert "Exercise 3.3: not quite." in out and message in out
+def test_catalog_mistakes_get_their_message(answer, message, capsys):
+    result, out = check_catalog_class(answer, capsys)
+    assert "Exercise 3.3: not quite." in out
+    assert message in out
+    assert FALLBACK in out
+    assert result is DictDQNCatalog
 
 
-def test_count_accepts_numpy_integers(rl_module, capsys):
-    import numpy as np
+def test_catalog_object_instead_of_class(capsys):
+    answer = RightCatalog(SPACE, ACTIONS, DQNConfig().model_config)
+    result, out = check_catalog_class(answer, capsys)
+    assert "This is a catalog object (RightCatalog(...))" in out
+    assert result is DictDQNCatalog
 
-    assert (
-        check_parameter_count(np.int64(TOTAL), rl_module=rl_module, exercise="Exercise 3.3")
-        == TOTAL
+
+def test_probe_widths_are_not_the_course_defaults():
+    """A catalog that hard-codes the course's widths must differ from the probe's."""
+    assert PROBE_MODEL_CONFIG["branch_hiddens"] != [32]
+    assert PROBE_MODEL_CONFIG["trunk_hiddens"] not in ([64], [256])
+
+
+# --- Exercise 3.4 ---------------------------------------------------------------------------
+
+WIDTHS = {"branch_hiddens": (32,), "trunk_hiddens": (256,), "head_hiddens": ()}
+MODEL_CONFIG = {"branch_hiddens": [32], "trunk_hiddens": [256], "head_fcnet_hiddens": []}
+
+
+def dqn_config(model_config=MODEL_CONFIG, catalog=RightCatalog) -> DQNConfig:
+    return (
+        DQNConfig()
+        .environment(ENV_ID)
+        .rl_module(rl_module_spec=RLModuleSpec(catalog_class=catalog), model_config=model_config)
     )
-    assert "correct" in printed(capsys)
+
+
+def check_config(answer, capsys):
+    result = check_dqn_config(answer, env_id=ENV_ID, exercise="Exercise 3.4", **WIDTHS)
+    return result, printed(capsys)
+
+
+def flatten_connector(env, spaces, device):
+    return FlattenObservations()
+
+
+@pytest.mark.parametrize(
+    "answer",
+    [
+        dqn_config(),
+        dqn_config({"trunk_hiddens": [256]}),  # the other widths are the defaults
+        configure_model(DQNConfig().environment(ENV_ID), SPACE, **WIDTHS),
+    ],
+    ids=["learner", "defaults-left-out", "configure_model"],
+)
+def test_config_right_answer_passes(answer, capsys):
+    result, out = check_config(answer, capsys)
+    assert result is answer
+    assert out == (
+        "Exercise 3.4: correct. RLlib builds DQN's module from it: the dict ['cart', 'pole'] "
+        "in, Q-values of shape (8, 2) out for 8 observations, 17,603 parameters, as the "
+        "settings ask.\n"
+    )
+
+
+def test_config_none_falls_back_to_configure_model(capsys):
+    result, out = check_config(None, capsys)
+    assert "not done yet" in out
+    assert isinstance(result, DQNConfig)
+    assert result.rl_module_spec.catalog_class is DictDQNCatalog
+    assert result.model_config["trunk_hiddens"] == [256]
+
+
+@pytest.mark.parametrize(
+    ("answer", "message"),
+    [
+        ({"model": {"custom_model": "keras_Q_model"}}, "the old API stack's config"),
+        (PPOConfig().environment(ENV_ID), "This is a PPOConfig"),
+        (DQNConfig().rl_module(model_config=MODEL_CONFIG), "names no environment"),
+        (DQNConfig().environment("CartPole-v1"), "expected 'CartPoleWithDict-v1'"),
+        (DQNConfig().environment(ENV_ID).rl_module(model_config=MODEL_CONFIG), "no catalog_class"),
+        (
+            DQNConfig()
+            .environment(ENV_ID)
+            .rl_module(rl_module_spec=RLModuleSpec(module_class=RightCatalog)),
+            "module_class=RightCatalog is a catalog",
+        ),
+        (
+            dqn_config(catalog=RightCatalog(SPACE, ACTIONS, DQNConfig().model_config)),
+            "This is a catalog object",
+        ),
+        (dqn_config(catalog=DQNCatalog), "does not override _get_encoder_config"),
+        (dqn_config(catalog=PlainMethod), "is a plain method"),
+        (dqn_config({"branch_hiddens": [32], "trunk_hidden": [256]}), "mean 'trunk_hiddens'?"),
+        (dqn_config({**MODEL_CONFIG, "head_hiddens": []}), "mean 'head_fcnet_hiddens'?"),
+        (dqn_config({"fcnet_hiddens": [64, 256]}), "sets 'fcnet_hiddens'"),
+        (dqn_config({"branch_hiddens": [32]}), "model_config has no 'trunk_hiddens'"),
+        (
+            dqn_config({**MODEL_CONFIG, "head_fcnet_hiddens": [64]}),
+            "model_config['head_fcnet_hiddens'] is [64]",
+        ),
+        (
+            dqn_config({**MODEL_CONFIG, "trunk_activation": "tanh"}),
+            "model_config['trunk_activation'] is 'tanh'",
+        ),
+        (
+            dqn_config().env_runners(env_to_module_connector=flatten_connector),
+            "hands the module Box(-inf, inf, (4,), float32), not the env's Dict",
+        ),
+        (dqn_config().training(dueling=False), "dueling is off"),
+    ],
+)
+def test_config_mistakes_get_their_message(answer, message, capsys):
+    result, out = check_config(answer, capsys)
+    assert "Exercise 3.4: not quite." in out
+    assert message in out
+    assert FALLBACK in out
+    assert result is not answer and result.rl_module_spec.catalog_class is DictDQNCatalog

@@ -4,22 +4,28 @@ from __future__ import annotations
 
 import dataclasses
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from ray.rllib.algorithms.dqn import DQNConfig
+from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.models.base import ENCODER_OUT
 from ray.rllib.core.models.configs import CNNEncoderConfig, MLPEncoderConfig
 
-from course_utils.envs import dict_observation_space
+from course_utils.envs import ENV_ID, dict_observation_space
 from course_utils.models import (
+    DICT_ENCODER_KEYS,
     DictDQNCatalog,
     DictEncoder,
     branch_config,
+    build_module_from_config,
     configure_model,
     dict_encoder_config,
     flatten_observations_connector,
+    rl_module_spaces,
 )
 from course_utils.training import DQNSettings, build_config, build_module
 
@@ -135,6 +141,50 @@ def test_flattened_baseline_uses_rllib_default_encoder_with_matching_widths():
     configure_model(config, dict_observation_space(), flatten=False)
     assert config.rl_module_spec.catalog_class is DictDQNCatalog
     assert config._env_to_module_connector is None
+
+
+def test_every_dict_encoder_key_changes_the_encoder_config():
+    """Each key named in DICT_ENCODER_KEYS is read: setting it changes the config."""
+    default = dict_encoder_config(dict_observation_space(), {})
+    changed = {
+        "branch_hiddens": [8],
+        "branch_activation": "tanh",
+        "trunk_hiddens": [16],
+        "trunk_activation": "tanh",
+    }
+    assert set(changed) == set(DICT_ENCODER_KEYS)
+    for key, value in changed.items():
+        assert dict_encoder_config(dict_observation_space(), {key: value}) != default, key
+
+
+@pytest.mark.parametrize("flatten", [False, True], ids=["dict", "flat"])
+def test_module_from_config_is_the_module_training_builds(flatten):
+    """build_module_from_config gives training's network; its spaces follow the connector."""
+    settings = DQNSettings(flatten=flatten)
+    config = build_config(settings)
+    env = gym.make(ENV_ID)
+    try:
+        observation_space, action_space = rl_module_spaces(config, env)[DEFAULT_MODULE_ID]
+        module = build_module_from_config(config, env)
+    finally:
+        env.close()
+    expected = spaces.Box(-np.inf, np.inf, (4,), np.float32) if flatten else env.observation_space
+    assert observation_space == expected
+    assert action_space == env.action_space
+    assert module.observation_space == expected
+    assert repr(module) == repr(build_module(settings))
+
+
+def test_module_from_a_fresh_config_with_the_dict_model():
+    """A plain DQNConfig with configure_model builds the dict encoder for the env's Dict."""
+    config = configure_model(DQNConfig().environment(ENV_ID), dict_observation_space())
+    env = gym.make(ENV_ID)
+    try:
+        module = build_module_from_config(config, env)
+    finally:
+        env.close()
+    assert isinstance(module.encoder, DictEncoder)
+    assert module.observation_space == dict_observation_space()
 
 
 def quick_settings(**overrides) -> DQNSettings:

@@ -1,28 +1,55 @@
-"""Checkers of notebook 03 (the custom model): a branch config, a per-key encoder, a count.
+"""Checkers of notebook 03 (the custom model): a branch, an encoder, a catalog, a config.
 
 - :func:`check_branch_config`: Exercise 3.1, the RLlib encoder config of one key's branch.
 - :func:`check_dict_encoder`: Exercise 3.2, a per-key PyTorch encoder, run on a dict batch.
-- :func:`check_parameter_count`: Exercise 3.3, the dict model's size counted by hand.
+- :func:`check_catalog`: Exercise 3.3, a ``DQNCatalog`` subclass whose ``_get_encoder_config``
+  returns the dict encoder's config; RLlib builds DQN's module from it.
+- :func:`check_dqn_config`: Exercise 3.4, a ``DQNConfig`` wired to that catalog with
+  ``config.rl_module(...)``; the module is built from it as RLlib builds it and run.
 """
 
 from __future__ import annotations
 
-import numbers
-from collections.abc import Mapping
+import contextlib
+import dataclasses
+import difflib
+import inspect
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
 import torch
 from gymnasium import spaces
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+from ray.rllib.algorithms.dqn import DQNConfig
+from ray.rllib.algorithms.dqn.default_dqn_rl_module import QF_PREDS
+from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
+from ray.rllib.algorithms.dqn.torch.default_dqn_torch_rl_module import DefaultDQNTorchRLModule
+from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.models.base import ENCODER_OUT
+from ray.rllib.core.models.catalog import Catalog
 from ray.rllib.core.models.configs import MLPEncoderConfig, ModelConfig
+from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+from ray.rllib.core.rl_module.rl_module import RLModule, RLModuleSpec
 from torch import nn
 from torch.overrides import TorchFunctionMode
 from torch.utils import _pytree
 
 from course_utils.checkers.base import ExerciseError, checked, describe, require
-from course_utils.models import branch_config, count_params, describe_network
+from course_utils.models import (
+    DICT_ENCODER_KEYS,
+    DictDQNCatalog,
+    DictEncoderConfig,
+    Stage,
+    branch_config,
+    build_module_from_config,
+    configure_model,
+    count_params,
+    describe_network,
+    dict_encoder_config,
+    rl_module_spaces,
+)
 
 # --- Exercise 3.1: one key's branch -------------------------------------------------------
 
@@ -325,57 +352,435 @@ def check_dict_encoder(
     return result.eval()
 
 
-# --- Exercise 3.3: counting parameters --------------------------------------------------------
+# --- Exercise 3.3: the catalog override -------------------------------------------------------
+
+PROBE_MODEL_CONFIG = {"branch_hiddens": [8], "trunk_hiddens": [24], "head_fcnet_hiddens": []}
+"""The widths a catalog is tried with: unlike the course's, so a catalog that ignores the model
+config RLlib hands it shows up."""
+
+BATCH_SIZE = 8
+"""Dict observations in the batch a checked module is run on."""
 
 
-def check_parameter_count(answer: int | None, *, exercise: str, rl_module: nn.Module) -> int:
-    """Exercise 3.3: the trainable parameters of a DQN RLModule, counted from its layer sizes.
+def _probe_model_config() -> dict[str, Any]:
+    # DQN's module reads its own keys (dueling, epsilon, num_atoms, ...) from the model config.
+    return DQNConfig().model_config | PROBE_MODEL_CONFIG
 
-    Recognises the usual slips (weights without biases, a forgotten value head, counting the
-    target network too) and says which.
+
+def _q_values(module: RLModule, observations: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    with torch.no_grad():
+        return module.compute_q_values({Columns.OBS: observations})[QF_PREDS]
+
+
+def _first_difference(module: RLModule, expected: RLModule) -> tuple[Stage | None, Stage | None]:
+    """The first stage (in data-flow order) whose layers differ: (the module's, the expected)."""
+    got = {stage.name: stage for stage in describe_network(module).stages}
+    want = {stage.name: stage for stage in describe_network(expected).stages}
+    for name in dict.fromkeys([*want, *got]):
+        mine, theirs = got.get(name), want.get(name)
+        if mine is None or theirs is None or mine.layers != theirs.layers:
+            return mine, theirs
+    return None, None
+
+
+def _difference_text(mine: Stage | None, expected: Stage | None, asked_by: str) -> str:
+    """E.g. "the module's trunk is Linear 64→64, ReLU, the settings ask for Linear 64→256"."""
+    name = (expected or mine).name
+    has = ", ".join(mine.layers) if mine else "missing"
+    wants = ", ".join(expected.layers) if expected else "none"
+    return f"the module's {name} is {has}, {asked_by} {wants}"
+
+
+def _require_dict_catalog(
+    catalog_class: Any, observation_space: spaces.Dict, action_space: gym.Space
+) -> RLModule:
+    """Checks a catalog class as RLlib uses it; returns the DQN module RLlib builds from it.
+
+    The catalog is tried with :data:`PROBE_MODEL_CONFIG`, and its module must match the one
+    the course's :class:`DictDQNCatalog` builds with the same model config.
+    """
+    require(
+        not isinstance(catalog_class, Catalog),
+        f"This is a catalog object ({type(catalog_class).__name__}(...)); RLlib takes the class "
+        "and creates one catalog per module itself, with that module's spaces and model "
+        f"config. Hint: pass {type(catalog_class).__name__}, without parentheses.",
+    )
+    require(
+        isinstance(catalog_class, type),
+        f"Expected a catalog class, got {describe(catalog_class)}. Hint: "
+        "class MyDictCatalog(DQNCatalog): ..., then pass MyDictCatalog.",
+    )
+    name = catalog_class.__name__
+    require(
+        issubclass(catalog_class, Catalog),
+        f"{name} is not an RLlib catalog (not a subclass of Catalog). Hint: "
+        f"class {name}(DQNCatalog): ...",
+    )
+    require(
+        issubclass(catalog_class, DQNCatalog),
+        f"{name} subclasses {catalog_class.__bases__[0].__name__}, not DQNCatalog: DQN's "
+        "module also asks its catalog for the Q heads (build_af_head, build_vf_head), which "
+        f"only DQNCatalog has. Hint: class {name}(DQNCatalog): ...",
+    )
+    method = inspect.getattr_static(catalog_class, "_get_encoder_config")
+    require(
+        method is not inspect.getattr_static(Catalog, "_get_encoder_config"),
+        f"{name} does not override _get_encoder_config, so RLlib's Catalog picks the encoder "
+        'and raises "ValueError: No default encoder config for obs space=Dict(...)" (it has '
+        "encoders for a 1-D and a 3-D Box only). The catalog calls it first, in its "
+        "constructor, so overriding another method such as build_encoder does not get past "
+        "it. Hint: define _get_encoder_config, that exact name, in your class.",
+    )
+    require(
+        isinstance(method, classmethod),
+        f"{name}._get_encoder_config is a "
+        f"{'staticmethod' if isinstance(method, staticmethod) else 'plain method'}; RLlib "
+        "declares it a classmethod and also calls it on the class "
+        "(Catalog.get_tokenizer_config calls cls._get_encoder_config(...)), where that fails. "
+        "Hint: put @classmethod above @override(Catalog) and take cls as the first parameter.",
+    )
+
+    model_config = _probe_model_config()
+    # What Catalog.__init__ passes: the model config over DefaultModelConfig's defaults.
+    catalog_view = dataclasses.asdict(DefaultModelConfig()) | model_config
+    arguments = {
+        "observation_space": observation_space,
+        "model_config_dict": catalog_view,
+        "action_space": action_space,
+    }
+    try:
+        inspect.signature(catalog_class._get_encoder_config).bind(**arguments)
+    except TypeError as error:
+        raise ExerciseError(
+            "RLlib calls _get_encoder_config(observation_space=..., model_config_dict=..., "
+            f"action_space=...) by keyword, and your signature does not take that ({error}). "
+            "Hint: def _get_encoder_config(cls, observation_space, model_config_dict, "
+            "action_space=None)."
+        ) from error
+    try:
+        encoder_config = catalog_class._get_encoder_config(**arguments)
+    except Exception as error:  # the learner's code: report whatever it raises
+        raise ExerciseError(
+            f"{name}._get_encoder_config raised {type(error).__name__}: {error}"
+        ) from error
+    require(
+        not isinstance(encoder_config, nn.Module),
+        f"_get_encoder_config returns a built network ({type(encoder_config).__name__}); it "
+        "must return a config: the catalog reads its output_dims to size the heads, and the "
+        "module calls catalog.build_encoder(framework), which builds it. Hint: return "
+        "dict_encoder_config(observation_space, model_config_dict), without .build().",
+    )
+    require(
+        isinstance(encoder_config, ModelConfig),
+        f"_get_encoder_config returned {describe(encoder_config)}"
+        f"{' (is the return statement missing?)' if encoder_config is None else ''}; it must "
+        "return an encoder config. Hint: return dict_encoder_config(observation_space, "
+        "model_config_dict).",
+    )
+    require(
+        isinstance(encoder_config, DictEncoderConfig),
+        f"_get_encoder_config returns a {type(encoder_config).__name__}, an encoder of one "
+        "array; the dict needs one branch per key. Hint: a DictEncoderConfig, e.g. "
+        "dict_encoder_config(observation_space, model_config_dict).",
+    )
+    expected_config = dict_encoder_config(observation_space, catalog_view)
+    require(
+        tuple(encoder_config.output_dims) == tuple(expected_config.output_dims),
+        f"With model_config_dict {PROBE_MODEL_CONFIG} your encoder config outputs "
+        f"{tuple(encoder_config.output_dims)} features, the model config asks for "
+        f"{tuple(expected_config.output_dims)}: the catalog does not read the model config "
+        "RLlib passes in. Hint: build the config from model_config_dict, e.g. "
+        "dict_encoder_config(observation_space, model_config_dict).",
+    )
+
+    def build(catalog: type) -> RLModule:
+        return RLModuleSpec(
+            module_class=DefaultDQNTorchRLModule,
+            catalog_class=catalog,
+            observation_space=observation_space,
+            action_space=action_space,
+            model_config=model_config,
+        ).build()
+
+    observations = _dict_batch(observation_space, BATCH_SIZE, seed=0)
+    try:
+        module = build(catalog_class)
+        q_values = _q_values(module, observations)
+    except Exception as error:  # the learner's catalog: report whatever it raises
+        raise ExerciseError(
+            f"RLlib could not build DQN's module from {name} or run it on a batch of dict "
+            f"observations: {type(error).__name__}: {error}"
+        ) from error
+    mine, expected = _first_difference(module, build(DictDQNCatalog))
+    if mine is not None or expected is not None:
+        raise ExerciseError(
+            f"With model_config {PROBE_MODEL_CONFIG}, "
+            f"{_difference_text(mine, expected, 'the model config asks for')}. Hint: pass "
+            "model_config_dict on to dict_encoder_config unchanged."
+        )
+    shape = (BATCH_SIZE, int(action_space.n))
+    require(
+        tuple(q_values.shape) == shape,
+        f"The module's Q-values for {BATCH_SIZE} observations have shape "
+        f"{tuple(q_values.shape)}, expected {shape}.",
+    )
+    return module
+
+
+def check_catalog(
+    answer: type | None,
+    *,
+    exercise: str,
+    observation_space: spaces.Dict,
+    action_space: gym.Space,
+) -> type:
+    """Exercise 3.3: a ``DQNCatalog`` subclass whose ``_get_encoder_config`` gives the dict encoder.
+
+    Checks the class as RLlib uses it: a class (not an instance) derived from ``DQNCatalog``,
+    ``_get_encoder_config`` overridden as a classmethod with RLlib's signature, returning a
+    :class:`~course_utils.models.DictEncoderConfig` (a config, not a network) built from the
+    model config it is given. Then RLlib builds DQN's module from it (widths of
+    :data:`PROBE_MODEL_CONFIG`, compared with :class:`~course_utils.models.DictDQNCatalog`'s)
+    and runs it on a batch of dict observations.
 
     Args:
-        answer: The learner's count, or None.
+        answer: The learner's catalog class, or None.
         exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 3.3"``.
-        rl_module: The DQN RLModule whose online network is counted.
+        observation_space: The env's ``Dict`` observation space.
+        action_space: The env's ``Discrete`` action space.
 
     Returns:
-        The answer if right, else the true count.
+        The answer if right, else :class:`~course_utils.models.DictDQNCatalog`.
     """
-    description = describe_network(rl_module)
-    total = description.total_params
-    linears = [layer for layer in rl_module.modules() if isinstance(layer, nn.Linear)]
-    biases = sum(layer.out_features for layer in linears if layer.bias is not None)
-    value_head = sum(stage.params for stage in description.heads if stage.name.startswith("V"))
 
-    def check(count: Any) -> str:
-        require(
-            isinstance(count, numbers.Integral) and not isinstance(count, bool),
-            f"Expected a whole number, got {describe(count)}. Hint: add up n_in * n_out + "
-            "n_out for every Linear layer.",
+    def check(catalog_class: Any) -> str:
+        module = _require_dict_catalog(catalog_class, observation_space, action_space)
+        return (
+            f"RLlib builds DQN's module from {catalog_class.__name__}: a "
+            f"{type(module.encoder).__name__} with the branches {list(module.encoder.branches)} "
+            f"and DQN's Q heads, sized from the model config; Q-values of shape "
+            f"({BATCH_SIZE}, {int(action_space.n)}) for a batch of {BATCH_SIZE} dict "
+            "observations."
         )
-        count = int(count)
-        require(
-            count != total - biases,
-            f"{count} counts the weights but not the biases: a Linear(n_in -> n_out) has "
-            "n_in * n_out weights plus n_out biases.",
-        )
-        require(
-            not (value_head and count == total - value_head),
-            f"{count} leaves out the value head: with dueling=True, DQN has an advantage head "
-            f"and a value head V (one output), {value_head} parameters.",
-        )
-        require(
-            count != 2 * total,
-            f"{count} counts the network twice: the target network is a copy the learner "
-            "makes for training; the RLModule's online network is what is asked.",
-        )
-        require(
-            count == total,
-            f"{count} is {'more' if count > total else 'less'} than the module's count by "
-            f"{abs(count - total)}. Hint: go stage by stage: each key's branch, the trunk "
-            "(its input is the concatenation of all branch outputs), then each head.",
-        )
-        return f"{total:,} trainable parameters."
 
-    return checked(exercise, answer, check, lambda: total)
+    return checked(exercise, answer, check, lambda: DictDQNCatalog)
+
+
+# --- Exercise 3.4: the config.rl_module(...) hookup ----------------------------------------------
+
+STAGE_KEYS = {
+    "branch": ("branch_hiddens", "branch_activation", "branch_hiddens"),
+    "trunk": ("trunk_hiddens", "trunk_activation", "trunk_hiddens"),
+    "head": ("head_fcnet_hiddens", "head_fcnet_activation", "head_hiddens"),
+}
+"""For each kind of stage: its model-config width key and activation key, and the
+``DQNSettings`` field its widths come from (named in the hints)."""
+
+
+@contextlib.contextmanager
+def _env(env_id: str) -> Iterator[gym.Env]:
+    env = gym.make(env_id)
+    try:
+        yield env
+    finally:
+        env.close()
+
+
+def _stage_advice(
+    kind: str, mine: Stage | None, expected: Stage | None, model_config: Mapping[str, Any]
+) -> str:
+    """What the model config says about the key behind a stage's difference, and the fix."""
+    width_key, activation_key, _ = STAGE_KEYS[kind]
+
+    def widths(stage: Stage | None) -> list[str] | None:
+        return [line.split(",")[0] for line in stage.layers] if stage else None
+
+    key = width_key if widths(mine) != widths(expected) else activation_key
+    said = (
+        f"model_config[{key!r}] is {model_config[key]!r}"
+        if key in model_config
+        else f"model_config has no {key!r}, so its default applies"
+    )
+    fix = (
+        _stage_hint(kind)
+        if key == width_key
+        else f"{key!r}: 'relu', the course's activation, or leave the key out"
+    )
+    return f" ({said}). Hint: {fix}."
+
+
+def _stage_hint(kind: str) -> str:
+    key, _, field = STAGE_KEYS[kind]
+    return f"{key!r}: list(settings.{field})"
+
+
+def check_dqn_config(
+    answer: AlgorithmConfig | None,
+    *,
+    exercise: str,
+    env_id: str,
+    branch_hiddens: Sequence[int],
+    trunk_hiddens: Sequence[int],
+    head_hiddens: Sequence[int],
+) -> DQNConfig:
+    """Exercise 3.4: a ``DQNConfig`` whose ``rl_module(...)`` names the dict catalog and widths.
+
+    Builds the module from the config as RLlib does (the env-to-module pipeline gives the
+    spaces, then ``config.get_rl_module_spec(spaces=...).build()``, see
+    :func:`~course_utils.models.build_module_from_config`), runs it on a batch of dict
+    observations, and compares it stage by stage with the module of the course's
+    :func:`~course_utils.models.configure_model`. The hints name the usual slips: no
+    environment, no ``catalog_class`` (RLlib's ``DQNCatalog`` then raises for the ``Dict``),
+    a catalog that does not override ``_get_encoder_config`` or not as a classmethod, a
+    misspelled or missing model-config key (RLlib ignores unknown keys silently),
+    ``fcnet_hiddens`` (the flat MLP's key), the ``FlattenObservations`` connector left on, and
+    dueling switched off.
+
+    Args:
+        answer: The learner's config, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 3.4"``.
+        env_id: The environment the config must name, e.g. ``"CartPoleWithDict-v1"``.
+        branch_hiddens: Widths of each key's branch the settings ask for.
+        trunk_hiddens: Widths of the trunk.
+        head_hiddens: Hidden widths of DQN's Q heads.
+
+    Returns:
+        The answer if right, else ``configure_model(DQNConfig().environment(env_id), ...)``
+        with these widths.
+    """
+
+    def reference() -> DQNConfig:
+        with _env(env_id) as env:
+            observation_space = env.observation_space
+        return configure_model(
+            DQNConfig().environment(env_id),
+            observation_space,
+            branch_hiddens=branch_hiddens,
+            trunk_hiddens=trunk_hiddens,
+            head_hiddens=head_hiddens,
+        )
+
+    def check(config: Any) -> str:
+        if isinstance(config, Mapping):
+            raise ExerciseError(
+                f"Expected a DQNConfig, got {describe(config)}: a config dict like the old "
+                "API stack's config[\"model\"] = {...}. On RLlib's new API stack the config is "
+                "an object with methods. Hint: DQNConfig().environment(...).rl_module(...)."
+            )
+        require(
+            isinstance(config, AlgorithmConfig),
+            f"Expected a DQNConfig, got {describe(config)}. Hint: "
+            "DQNConfig().environment(...).rl_module(...).",
+        )
+        require(
+            isinstance(config, DQNConfig),
+            f"This is a {type(config).__name__}; the dict catalog is a DQNCatalog, for DQN's "
+            "module. Hint: start from DQNConfig().",
+        )
+        require(
+            config.env == env_id,
+            (
+                f"The config's environment is {config.env!r}, expected {env_id!r}."
+                if config.env
+                else "The config names no environment, so RLlib knows no observation space "
+                "to build the module for."
+            )
+            + f" Hint: .environment({env_id!r}).",
+        )
+        spec = config.rl_module_spec  # the user's spec merged into DQN's default one
+        require(
+            not (isinstance(spec.module_class, type) and issubclass(spec.module_class, Catalog)),
+            f"module_class={spec.module_class.__name__} is a catalog; the catalog goes in "
+            "catalog_class, and the module class stays DQN's default. Hint: "
+            f"RLModuleSpec(catalog_class={spec.module_class.__name__}).",
+        )
+        require(
+            spec.catalog_class is not None,
+            "The RLModule spec names no catalog_class, so DQN's module uses RLlib's "
+            'DQNCatalog, which raises "ValueError: No default encoder config for obs '
+            'space=Dict(...)". Hint: .rl_module(rl_module_spec=RLModuleSpec('
+            "catalog_class=MyDictCatalog), model_config={...}).",
+        )
+        with _env(env_id) as env:
+            observation_space, action_space = env.observation_space, env.action_space
+            try:
+                module_spaces = rl_module_spaces(config, env)
+            except Exception as error:  # the learner's connector: report whatever it raises
+                raise ExerciseError(
+                    "Building the config's env-to-module connector pipeline raised "
+                    f"{type(error).__name__}: {error}"
+                ) from error
+        _require_dict_catalog(spec.catalog_class, observation_space, action_space)
+
+        model_config = config.get_rl_module_spec(spaces=module_spaces).model_config
+        require(
+            "fcnet_hiddens" not in model_config,
+            "model_config sets 'fcnet_hiddens', the widths of RLlib's default MLP encoder of "
+            "a flat observation; the dict encoder does not read it (and DefaultModelConfig "
+            "has no fields for the dict encoder). Hint: a plain dict with "
+            f"{_stage_hint('branch')}, {_stage_hint('trunk')}, {_stage_hint('head')}.",
+        )
+        known = (
+            {field.name for field in dataclasses.fields(DefaultModelConfig)}
+            | set(DQNConfig().model_config)
+            | set(DICT_ENCODER_KEYS)
+        )
+        unknown = sorted(set(model_config) - known)
+        if unknown:
+            suggestions = difflib.get_close_matches(
+                unknown[0], [*DICT_ENCODER_KEYS, "head_fcnet_hiddens", "head_fcnet_activation"]
+            )
+            raise ExerciseError(
+                f"model_config has the key {unknown[0]!r}, which nothing reads: the catalog "
+                "merges the model config with DefaultModelConfig's keys, the dict encoder reads "
+                f"{', '.join(DICT_ENCODER_KEYS)}, and an unknown key is ignored without a word."
+                + (f" Hint: did you mean {suggestions[0]!r}?" if suggestions else "")
+            )
+        module_space = module_spaces[DEFAULT_MODULE_ID][0]
+        require(
+            isinstance(module_space, spaces.Dict),
+            f"The env-to-module pipeline hands the module {module_space}, not the env's Dict: "
+            "a connector that flattens observations (FlattenObservations) is on, so the dict "
+            "encoder would get one vector. Hint: .env_runners(env_to_module_connector=None), "
+            "or leave the connector out.",
+        )
+
+        observations = _dict_batch(observation_space, BATCH_SIZE, seed=0)
+        try:
+            with _env(env_id) as env:
+                module = build_module_from_config(config, env)
+            q_values = _q_values(module, observations)
+        except Exception as error:  # the learner's config: report whatever it raises
+            raise ExerciseError(
+                "Building the module from the config or running it on a batch of dict "
+                f"observations raised {type(error).__name__}: {error}"
+            ) from error
+        with _env(env_id) as env:
+            expected_module = build_module_from_config(reference(), env)
+        require(
+            module.uses_dueling,
+            "The module has no value head: dueling is off, and the course uses DQN's dueling "
+            "heads (DQNConfig's default too). Hint: .training(dueling=True), or leave dueling "
+            "out.",
+        )
+        mine, expected = _first_difference(module, expected_module)
+        if mine is not None or expected is not None:
+            kind = (expected or mine).kind
+            detail = (
+                _stage_advice(kind, mine, expected, model_config) if kind in STAGE_KEYS else "."
+            )
+            text = _difference_text(mine, expected, "the settings ask for")
+            raise ExerciseError(f"{text[0].upper()}{text[1:]}{detail}")
+        shape = (BATCH_SIZE, int(action_space.n))
+        require(
+            tuple(q_values.shape) == shape,
+            f"The module's Q-values for {BATCH_SIZE} observations have shape "
+            f"{tuple(q_values.shape)}, expected {shape}.",
+        )
+        return (
+            f"RLlib builds DQN's module from it: the dict {list(module.encoder.branches)} "
+            f"in, Q-values of shape {shape} out for {BATCH_SIZE} observations, "
+            f"{count_params(module):,} parameters, as the settings ask."
+        )
+
+    return checked(exercise, answer, check, reference)
