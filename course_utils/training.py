@@ -40,7 +40,9 @@ import numpy as np
 import pandas as pd
 import torch
 from ray.rllib.algorithms.algorithm import Algorithm
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.rllib.algorithms.dqn import DQN, DQNConfig
+from ray.rllib.algorithms.dqn.dqn_learner import QF_LOSS_KEY
 from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.rl_module.rl_module import RLModule
 from ray.rllib.utils.metrics import (
@@ -54,7 +56,8 @@ from tqdm.auto import tqdm
 from course_utils.dqn import CourseDQN
 from course_utils.envs import ENV_ID, dict_observation_space, register_with_rllib
 from course_utils.evaluation import evaluate_module
-from course_utils.models import configure_model
+from course_utils.models import build_module_from_config, configure_model
+from course_utils.ray_session import quiet_rllib_notices
 
 FAST_ENV_VAR = "COURSE_FAST"
 """Set to ``1`` (``make test`` and CI do) to shrink every training budget to seconds."""
@@ -95,7 +98,8 @@ class DQNSettings:
     """Split Q into a state value and per-action advantages: the value of a state is learned
     from every action taken in it, which helps where the two actions are almost as good."""
     double_q: bool = True
-    """Pick the next action with the online net, value it with the target net (less bias)."""
+    """Pick the next action with the online net, value it with the target net: less of the
+    overestimation that taking one net's maximum of noisy Q-values brings."""
 
     # --- Learning ------------------------------------------------------------------------
     lr: float = 2.3e-3
@@ -104,8 +108,9 @@ class DQNSettings:
     gamma: float = 0.99
     """Discount: a horizon of ~100 steps, enough to see the pole start to fall."""
     n_step: int = 3
-    """Steps summed into each TD target: the reward of falling reaches the states that led
-    to it 3 times faster. With n_step 1 the same settings left seed 4 unsolved at 50k."""
+    """Steps summed into each TD target: an episode's end (no more rewards once the pole
+    falls) reaches the states that led to it 3 times faster. With n_step 1 the same settings
+    left seed 4 unsolved at 50k."""
     grad_clip: float = 40.0
     """Clips the gradient norm so one bad batch cannot wreck the network."""
     train_batch_size: int = 64
@@ -132,7 +137,7 @@ class DQNSettings:
     """Replay surprising transitions more often (proportional, alpha 0.6, beta 0.4). Off: in
     the n_step 1, (256, 256) variant, seed 0 needed 21.6k env steps with it, 7.2k without."""
     learning_starts: int = 1_000
-    """Env steps of random play collected before the first update."""
+    """Env steps collected before the first update (epsilon is near 1: mostly random play)."""
     epsilon_start: float = 1.0
     """Exploration rate at the start: fully random actions."""
     epsilon_end: float = 0.04
@@ -421,25 +426,33 @@ def build_config(settings: DQNSettings) -> DQNConfig:
 def build_module(settings: DQNSettings) -> RLModule:
     """Builds the RLModule that training with ``settings`` uses, without Ray.
 
-    It is RLlib's own construction: the env-to-module connector pipeline gives the module's
-    observation space (the env's ``Dict`` for the dict model, the ``FlattenObservations``
-    connector's ``Box(4,)`` for the flattened baseline), then ``get_rl_module_spec`` fills in
-    the module class, catalog and model config that ``DQNConfig`` sets. The weights are
-    RLlib's untrained initialisation.
+    It is RLlib's own construction (:func:`module_of_config`): the env-to-module connector
+    pipeline gives the module's observation space (the env's ``Dict`` for the dict model, the
+    ``FlattenObservations`` connector's ``Box(4,)`` for the flattened baseline), then
+    ``get_rl_module_spec`` fills in the module class, catalog and model config that
+    ``DQNConfig`` sets. The weights are RLlib's untrained initialisation.
 
     Example:
         >>> module = build_module(DQNSettings(flatten=True))
         >>> module.observation_space.shape, type(module.encoder).__name__
         ((4,), 'TorchMLPEncoder')
     """
-    config = build_config(settings)
-    env = gym.make(ENV_ID)
+    return module_of_config(build_config(settings))
+
+
+def module_of_config(config: AlgorithmConfig) -> RLModule:
+    """The RLModule an algorithm built from ``config`` would train, built without Ray.
+
+    Notebook 04's checker of the ``DQNConfig`` chain compares the learner's network with the
+    course's through it. The config's env is made once, for its spaces. RLlib's notice that
+    its own module constructor uses a deprecated signature is silenced, as in a Ray session.
+    """
+    quiet_rllib_notices()
+    env = gym.make(config.env)
     try:
-        pipeline = config.build_env_to_module_connector(env=env)
-        spaces = {DEFAULT_MODULE_ID: (pipeline.observation_space, env.action_space)}
+        return build_module_from_config(config, env)
     finally:
         env.close()
-    return config.get_rl_module_spec(spaces=spaces).build()
 
 
 def build_algo(settings: DQNSettings) -> Algorithm:
@@ -506,14 +519,14 @@ def iteration_row(result: dict, iteration: int) -> dict[str, float]:
     iteration's time includes its evaluation.
     """
     runners = result.get(ENV_RUNNER_RESULTS, {})
-    learner = result.get(LEARNER_RESULTS, {}).get("default_policy", {})
+    learner = result.get(LEARNER_RESULTS, {}).get(DEFAULT_MODULE_ID, {})
     return {
         "iteration": iteration,
         "env_steps": int(runners.get(NUM_ENV_STEPS_SAMPLED_LIFETIME, 0)),
         "time_s": math.nan,
         "episode_return_mean": float(runners.get(EPISODE_RETURN_MEAN, math.nan)),
         "eval_return_mean": math.nan,
-        "loss": float(learner.get("qf_loss", math.nan)),
+        "loss": float(learner.get(QF_LOSS_KEY, math.nan)),
     }
 
 

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import importlib
 import inspect
+import pkgutil
 import re
 from pathlib import Path
 
+import nbformat
 import pytest
 import ray
 from ray.rllib.algorithms.algorithm import Algorithm
@@ -19,11 +22,8 @@ from ray.rllib.models.modelv2 import ModelV2
 from ray.rllib.policy.policy import Policy
 from ray.rllib.utils.replay_buffers.episode_replay_buffer import EpisodeReplayBuffer
 
-from course_utils.checkers import envs as checkers_envs
-from course_utils.checkers import models as checkers_models
+import course_utils.checkers
 from course_utils.checkers import setup as checkers_setup
-from course_utils.checkers import spaces as checkers_spaces
-from course_utils.checkers import training as checkers_training
 from course_utils.checkers.setup import ROLES, check_ray_cpus, check_rllib_roles
 
 CLASSES = {
@@ -94,24 +94,29 @@ def test_wrong_answers_say_what_is_wrong(capsys, answer, message):
 
 
 SOLUTIONS = Path(__file__).resolve().parent.parent / "solutions"
+CHECKER_MODULES = [
+    importlib.import_module(f"course_utils.checkers.{info.name}")
+    for info in pkgutil.iter_modules(course_utils.checkers.__path__)
+    if info.name != "base"
+]
 CHECKERS = [
     getattr(module, name)
-    for module in (
-        checkers_setup,
-        checkers_spaces,
-        checkers_envs,
-        checkers_models,
-        checkers_training,
-    )
+    for module in CHECKER_MODULES
     for name in dir(module)
-    if name.startswith("check_")
+    if name.startswith("check_") and getattr(module, name).__module__ == module.__name__
 ]
 
 
 def test_every_checker_is_called_by_a_solution_notebook_and_every_call_exists():
-    sources = "\n".join(path.read_text(encoding="utf-8") for path in SOLUTIONS.glob("*.ipynb"))
-    called = set(re.findall(r"\b(check_\w+)\(", sources))
-    assert called == {checker.__name__ for checker in CHECKERS}
+    code = "\n".join(
+        cell.source
+        for path in SOLUTIONS.glob("*.ipynb")
+        for cell in nbformat.read(path, as_version=4).cells
+        if cell.cell_type == "code"
+    )
+    imported = re.findall(r"^from course_utils\.checkers\.\w+ import (.+)$", code, re.MULTILINE)
+    used = {name for names in imported for name in re.findall(r"\bcheck_\w+", names)}
+    assert used == {checker.__name__ for checker in CHECKERS}
 
 
 @pytest.mark.parametrize("checker", CHECKERS, ids=lambda checker: checker.__name__)

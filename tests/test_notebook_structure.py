@@ -185,6 +185,61 @@ def test_notebook_has_the_course_skeleton(path):
     ), "after '## Key points' only '## Further exercises' may follow"
 
 
+@pytest.mark.parametrize("path", all_paths, ids=_ids(all_paths))
+def test_self_check_questions_follow_the_key_points_with_folded_answers(path):
+    cells = _read(path).cells
+    markdown = [cell.source for cell in cells if cell.cell_type == "markdown"]
+    starts = [i for i, text in enumerate(markdown) if "## Key points" in text.splitlines()]
+    assert starts, "no '## Key points' section"
+    after = "\n".join(markdown[starts[0] :])
+    assert "### Self-check questions" in after.splitlines(), (
+        "no '### Self-check questions' after '## Key points'"
+    )
+    questions = after.split("### Self-check questions", 1)[1].split("\n## ", 1)[0]
+    numbered = re.findall(r"^\d+\. \S", questions, re.MULTILINE)
+    folded = re.findall(
+        r"<details><summary>Answer</summary>\n\n(.+?)\n\s*</details>", questions, re.DOTALL
+    )
+    assert 3 <= len(numbered) <= 5, f"{len(numbered)} self-check questions, want 3-5"
+    assert len(folded) == len(numbered), (
+        f"{len(numbered)} questions but {len(folded)} folded answers: fold each answer as "
+        "<details><summary>Answer</summary>, a blank line, the answer, </details>"
+    )
+    assert all(answer.strip() for answer in folded), "an empty answer"
+
+
+def _next_target(path: Path) -> str:
+    """The notebook after ``path`` (same folder), or the README's map for the last one."""
+    names = [other.name for other in sorted(path.parent.glob("*.ipynb"))]
+    index = names.index(path.name)
+    return names[index + 1] if index + 1 < len(names) else "../README.md"
+
+
+@pytest.mark.parametrize("path", all_paths, ids=_ids(all_paths))
+def test_the_last_line_links_the_next_notebook(path):
+    last = _read(path).cells[-1]
+    assert last.cell_type == "markdown", "the last cell must be markdown ending in **Next:**"
+    line = last.source.strip().splitlines()[-1]
+    match = re.fullmatch(r"\*\*Next:\*\* \[([^\]]+)\]\(([^)]+)\)", line)
+    assert match, f"the last line must be '**Next:** [title](file)', got {line!r}"
+    title, target = match.groups()
+    assert target == _next_target(path), f"**Next:** links {target}, want {_next_target(path)}"
+    if target.endswith(".ipynb"):
+        first = _read(path.parent / target).cells[0].source.splitlines()[0]
+        assert first == f"# {title}", f"the link says {title!r}, {target} is titled {first!r}"
+
+
+@pytest.mark.parametrize("path", all_paths, ids=_ids(all_paths))
+def test_every_notebook_named_in_the_text_exists(path):
+    numbers = {name[:2] for name in (p.name for p in solution_paths)}
+    for index, cell in enumerate(_read(path).cells):
+        for number in re.findall(r"\b[Nn]otebooks? (\d\d)\b", cell.source):
+            assert number in numbers, (
+                f"cell {index} refers to notebook {number}, which does not exist: point to one "
+                "that does, or leave the reference out"
+            )
+
+
 @pytest.mark.parametrize("path", solution_paths, ids=_ids(solution_paths))
 def test_every_exercise_has_a_solution_block(path):
     cells = _read(path).cells

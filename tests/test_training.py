@@ -10,14 +10,16 @@ import numpy as np
 import pytest
 
 from course_utils.envs import dict_observation_space
-from course_utils.evaluation import module_q_values, stack_observations
+from course_utils.evaluation import module_q_values, stack_observations, takes_flat_observations
 from course_utils.training import (
     FAST_BUDGET,
     DQNSettings,
     add_settings_arguments,
     build_config,
+    build_module,
     default_settings,
     fast_mode,
+    module_of_config,
     restore,
     setting_docs,
     settings_table,
@@ -101,6 +103,15 @@ def test_build_config_carries_the_settings():
         (settings.epsilon_decay_steps, settings.epsilon_end),
     ]
     assert config.model_config["trunk_hiddens"] == list(settings.trunk_hiddens)
+
+
+def test_module_of_config_builds_the_network_training_uses():
+    """The learner's config and build_config's build the same module, dict or flattened."""
+    for flatten in (False, True):
+        settings = DQNSettings(flatten=flatten, trunk_hiddens=(32,))
+        module = module_of_config(build_config(settings))
+        assert str(module) == str(build_module(settings))
+        assert takes_flat_observations(module) is flatten
 
 
 def short_settings(**overrides) -> DQNSettings:

@@ -1,32 +1,295 @@
-"""Checkers of notebook 04 (training DQN): an epsilon schedule, an update count, greedy actions.
+"""Checkers of notebook 04 (training DQN): the config chain, epsilon, replay ratio, results.
 
-- :func:`check_epsilon_schedule`: Exercise 4.1, an RLlib epsilon schedule under constraints.
-- :func:`check_updates_per_training_step`: Exercise 4.2, what ``training_intensity`` implies.
-- :func:`check_greedy_actions`: Exercise 4.3, the greedy action from a batch of Q-values.
+- :func:`check_dqn_config`: Exercise 4.1, the ``DQNConfig()`` chain written from the settings,
+  compared field by field with :func:`course_utils.training.build_config`.
+- :func:`check_epsilon_schedule`: Exercise 4.2, an RLlib epsilon schedule under constraints.
+- :func:`check_updates_per_training_step`: Exercise 4.3, what ``training_intensity`` implies.
+- :func:`check_result_reader`: Exercise 4.4, reading the env steps and the greedy evaluation
+  return out of an ``algo.train()`` result dict.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import numbers
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from ray.rllib.algorithms.algorithm import Algorithm
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+from ray.rllib.algorithms.dqn import DQNConfig
+from ray.rllib.algorithms.dqn.dqn_learner import QF_LOSS_KEY
+from ray.rllib.core import DEFAULT_MODULE_ID
+from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+from ray.rllib.utils.metrics import (
+    ENV_RUNNER_RESULTS,
+    EPISODE_LEN_MEAN,
+    EPISODE_RETURN_MAX,
+    EPISODE_RETURN_MEAN,
+    EVALUATION_RESULTS,
+    LEARNER_RESULTS,
+    NUM_ENV_STEPS_SAMPLED,
+    NUM_ENV_STEPS_SAMPLED_LIFETIME,
+    NUM_EPISODES,
+    NUM_MODULE_STEPS_TRAINED_LIFETIME,
+)
 from ray.rllib.utils.schedules.scheduler import Scheduler
 
 from course_utils.checkers.base import ExerciseError, checked, describe, require
-from course_utils.training import DQNSettings, build_config
+from course_utils.training import DQNSettings, build_config, module_of_config
 
-# --- Exercise 4.1: an epsilon schedule ------------------------------------------------------
+# --- Exercise 4.1: the DQNConfig chain -------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ConfigField:
+    """One attribute of a ``DQNConfig`` that the course's run depends on.
+
+    Attributes:
+        name: How the message names it (RLlib's attribute name).
+        read: Reads the attribute's value from a config, in a form that compares with ``==``.
+        source: The settings it comes from, e.g. ``"settings.lr"``.
+        method: The call of the chain that sets it, e.g. ``".training(lr=...)"``.
+    """
+
+    name: str
+    read: Callable[[AlgorithmConfig], Any]
+    source: str
+    method: str
+
+
+def _attribute(name: str) -> Callable[[AlgorithmConfig], Any]:
+    """Reads the config attribute ``name``."""
+    return lambda config: getattr(config, name)
+
+
+def _schedule(config: AlgorithmConfig) -> Any:
+    """Epsilon as tuples of floats, so ``[[0, 1.0], ...]`` equals ``[(0, 1.0), ...]``."""
+    value = config.epsilon
+    if isinstance(value, Sequence) and not isinstance(value, str):
+        return [tuple(float(x) for x in point) for point in value]
+    return value
+
+
+def _class_name(value: Any) -> Any:
+    """A class by its name (messages show ``'CourseDQN'``, not its module path)."""
+    return getattr(value, "__name__", value)
+
+
+CONFIG_FIELDS = (
+    ConfigField(
+        "algo_class",
+        lambda config: _class_name(config.algo_class),
+        "settings.course_replay (True: CourseDQN, False: DQN)",
+        "DQNConfig(algo_class=CourseDQN)",
+    ),
+    ConfigField("env", _attribute("env"), "ENV_ID", ".environment(ENV_ID)"),
+    ConfigField(
+        "env_config", _attribute("env_config"), "nothing: the default {}", ".environment(...)"
+    ),
+    *(
+        ConfigField(name, _attribute(name), f"settings.{name}", f".env_runners({name}=...)")
+        for name in ("num_env_runners", "num_envs_per_env_runner", "rollout_fragment_length")
+    ),
+    *(
+        ConfigField(name, _attribute(name), f"settings.{name}", f".training({name}=...)")
+        for name in (
+            "lr",
+            "gamma",
+            "n_step",
+            "grad_clip",
+            "training_intensity",
+            "target_network_update_freq",
+            "dueling",
+            "double_q",
+        )
+    ),
+    ConfigField(
+        "train_batch_size_per_learner",
+        _attribute("train_batch_size_per_learner"),
+        "settings.train_batch_size",
+        ".training(train_batch_size_per_learner=...)",
+    ),
+    ConfigField(
+        "num_steps_sampled_before_learning_starts",
+        _attribute("num_steps_sampled_before_learning_starts"),
+        "settings.learning_starts",
+        ".training(num_steps_sampled_before_learning_starts=...)",
+    ),
+    ConfigField(
+        "replay_buffer_config",
+        _attribute("replay_buffer_config"),
+        'settings.replay_capacity (and "type": "PrioritizedEpisodeReplayBuffer" only if '
+        'settings.prioritized_replay, else "EpisodeReplayBuffer")',
+        '.training(replay_buffer_config={"type": ..., "capacity": ...})',
+    ),
+    ConfigField(
+        "epsilon",
+        _schedule,
+        "settings.epsilon_start at step 0, settings.epsilon_end at settings.epsilon_decay_steps",
+        ".training(epsilon=[(0, ...), (..., ...)])",
+    ),
+    ConfigField(
+        "catalog_class",
+        lambda config: _class_name(config.rl_module_spec.catalog_class),
+        "the course's dict model (settings.flatten is False)",
+        ".rl_module(rl_module_spec=RLModuleSpec(catalog_class=DictDQNCatalog), ...)",
+    ),
+    ConfigField(
+        "min_sample_timesteps_per_iteration",
+        _attribute("min_sample_timesteps_per_iteration"),
+        "settings.steps_per_iteration",
+        ".reporting(min_sample_timesteps_per_iteration=...)",
+    ),
+    ConfigField("seed", _attribute("seed"), "settings.seed", ".debugging(seed=...)"),
+)
+"""What :func:`check_dqn_config` compares, in the order of the chain; the model is compared
+too, by the network it builds (:func:`_model_mismatch`)."""
+
+_MISSING = object()
+"""Stands for a key a model config does not have."""
+
+MODEL_PREREQUISITES = ("env:", "env_config:", "catalog_class:")
+"""Fields that must match before the two networks are compared (their messages' starts)."""
+
+MODEL_KEYS_COMPARED_ALONE = ("double_q", "dueling", "epsilon")
+"""Keys RLlib copies from the ``training(...)`` settings into ``config.model_config``; they
+are reported under their own field, not again as model config keys."""
+
+
+def _model_config(config: AlgorithmConfig) -> dict[str, Any]:
+    """The config's model config as the catalog reads it, sequences as lists."""
+    model = dict(config.model_config)
+    return {
+        key: list(value) if isinstance(value, tuple) else value
+        for key, value in model.items()
+        if key not in MODEL_KEYS_COMPARED_ALONE
+    }
+
+
+def _model_mismatch(answer: AlgorithmConfig, expected: AlgorithmConfig) -> str | None:
+    """Why the answer's network differs from the course's, or None if they are the same.
+
+    Two model configs that build the same network (e.g. one leaves out an activation whose
+    default is the same) count as the same: the modules are built, without Ray, and
+    compared layer by layer.
+    """
+    try:
+        mine = module_of_config(answer)
+    except Exception as error:  # RLlib and the catalog raise many types for a bad model.
+        return (
+            f"RLlib cannot build the RLModule from your config ({type(error).__name__}: "
+            f"{error}). Hint: .rl_module(rl_module_spec=RLModuleSpec(catalog_class="
+            "DictDQNCatalog), model_config={...}), or course_utils.models.configure_model."
+        )
+    if str(mine) == str(module_of_config(expected)):
+        return None
+    # Keys the answer leaves out read as RLlib's defaults, as the catalog reads them.
+    defaults = dataclasses.asdict(DefaultModelConfig())
+    ours, yours = _model_config(expected), _model_config(answer)
+    differing = [
+        f"model_config[{key!r}]: yours {value!r}, expected "
+        + (repr(ours[key]) if key in ours else "no such key")
+        for key, value in yours.items()
+        if value != (defaults | ours).get(key, _MISSING)
+    ] or [
+        f"model_config[{key!r}]: not set in yours, expected {value!r}"
+        for key, value in ours.items()
+        if key not in yours and value != defaults.get(key, _MISSING)
+    ]
+    listed = "; ".join(differing) or "the model configs match, but the networks do not"
+    return (
+        f"the network differs from the course's: {listed}. Hint: model_config takes "
+        "branch_hiddens and trunk_hiddens (the dict encoder's widths) and head_fcnet_hiddens "
+        "(DQN's heads, from settings.head_hiddens), all as lists; "
+        "configure_model(config, dict_observation_space(), branch_hiddens=..., "
+        "trunk_hiddens=..., head_hiddens=...) writes them for you."
+    )
+
+
+def config_mismatches(answer: AlgorithmConfig, settings: DQNSettings) -> list[str]:
+    """One line per field where ``answer`` differs from ``build_config(settings)``.
+
+    Each line names the field, both values, where the value comes from in ``settings`` and
+    which call of the chain sets it. Empty: the two configs train the same run.
+    """
+    expected = build_config(settings)
+    lines = []
+    for field in CONFIG_FIELDS:
+        try:
+            yours = field.read(answer)
+        except Exception as error:  # a half-built config can fail to report a field
+            yours = f"(unreadable: {type(error).__name__}: {error})"
+        ours = field.read(expected)
+        if yours != ours:
+            lines.append(
+                f"{field.name}: yours {yours!r}, expected {ours!r} (from {field.source}); "
+                f"set it with {field.method}"
+            )
+    # The network is only comparable once it reads the same env through the same catalog.
+    if not any(line.startswith(MODEL_PREREQUISITES) for line in lines):
+        problem = _model_mismatch(answer, expected)
+        if problem is not None:
+            lines.append(problem)
+    return lines
+
+
+def check_dqn_config(answer: Any, *, exercise: str, settings: DQNSettings) -> AlgorithmConfig:
+    """Exercise 4.1: the ``DQNConfig()`` chain for ``settings``, as ``build_config`` writes it.
+
+    Compares the attributes in :data:`CONFIG_FIELDS` and the network the config builds
+    (without Ray) with :func:`course_utils.training.build_config`'s config, and names every
+    field that differs, with both values and the call that sets it.
+
+    Args:
+        answer: The learner's config, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.1"``.
+        settings: The run's settings, which both configs are written from.
+
+    Returns:
+        The answer if right, else ``build_config(settings)``.
+    """
+
+    def check(config: Any) -> str:
+        if isinstance(config, type) and issubclass(config, AlgorithmConfig):
+            raise ExerciseError(
+                f"That is the class {config.__name__} itself; the chain starts with an "
+                "instance: DQNConfig(algo_class=...).environment(...)..."
+            )
+        require(
+            not isinstance(config, Algorithm),
+            "That is a built Algorithm (from build_algo()); the exercise asks for the config "
+            "it is built from: leave out .build_algo().",
+        )
+        require(
+            isinstance(config, DQNConfig),
+            f"Expected a DQNConfig, got {describe(config)}. Hint: start the chain with "
+            "DQNConfig(algo_class=CourseDQN) and end it with the last call's result.",
+        )
+        lines = config_mismatches(config, settings)
+        require(
+            not lines,
+            f"{len(lines)} field(s) differ from build_config(settings):\n- " + "\n- ".join(lines),
+        )
+        return (
+            f"all {len(CONFIG_FIELDS)} fields and the network match build_config(settings): "
+            f"{_class_name(config.algo_class)} on {config.env}, with the dict encoder."
+        )
+
+    return checked(exercise, answer, check, lambda: build_config(settings))
+
+
+# --- Exercise 4.2: an epsilon schedule ------------------------------------------------------
 
 EPSILON_FLOOR = 0.01
-"""Exercise 4.1: epsilon must never fall below this (some exploration is always kept)."""
+"""Exercise 4.2: epsilon must never fall below this (some exploration is always kept)."""
 EPSILON_TARGET = 0.05
-"""Exercise 4.1: epsilon must be at most this by :data:`DECAY_FRACTION` of the budget."""
+"""Exercise 4.2: epsilon must be at most this by :data:`DECAY_FRACTION` of the budget."""
 DECAY_FRACTION = 0.25
-"""Exercise 4.1: the share of ``max_env_steps`` by which epsilon must be down to the target."""
+"""Exercise 4.2: the share of ``max_env_steps`` by which epsilon must be down to the target."""
 
 
 def epsilon_values(schedule: Any, timesteps: Any) -> np.ndarray:
@@ -43,7 +306,7 @@ def epsilon_values(schedule: Any, timesteps: Any) -> np.ndarray:
 
 
 def reference_epsilon_schedule(settings: DQNSettings) -> list[tuple[int, float]]:
-    """A schedule meeting Exercise 4.1's constraints: 1.0 down to 0.05, then kept there."""
+    """A schedule meeting Exercise 4.2's constraints: 1.0 down to 0.05, then kept there."""
     decay_end = max(1, int(DECAY_FRACTION * settings.max_env_steps))
     return [(0, 1.0), (decay_end, EPSILON_TARGET)]
 
@@ -51,7 +314,7 @@ def reference_epsilon_schedule(settings: DQNSettings) -> list[tuple[int, float]]
 def check_epsilon_schedule(
     answer: Any, *, exercise: str, settings: DQNSettings
 ) -> list[tuple[int, float]]:
-    """Exercise 4.1: an epsilon schedule in RLlib's format that meets three constraints.
+    """Exercise 4.2: an epsilon schedule in RLlib's format that meets three constraints.
 
     The schedule is a list of ``(env_step, epsilon)`` pairs (RLlib interpolates linearly and
     keeps the last value). It must start fully random (1.0 at step 0), never increase, be
@@ -61,7 +324,7 @@ def check_epsilon_schedule(
 
     Args:
         answer: The learner's schedule, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.1"``.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.2"``.
         settings: The run's settings; the deadline is a share of their ``max_env_steps``.
 
     Returns:
@@ -137,7 +400,7 @@ def check_epsilon_schedule(
     return checked(exercise, answer, check, lambda: reference_epsilon_schedule(settings))
 
 
-# --- Exercise 4.2: updates per training step -------------------------------------------------
+# --- Exercise 4.3: updates per training step -------------------------------------------------
 
 
 def updates_per_training_step(settings: DQNSettings) -> int:
@@ -167,11 +430,11 @@ def sampled_per_round(settings: DQNSettings) -> int:
 
 
 def check_updates_per_training_step(answer: Any, *, exercise: str, settings: DQNSettings) -> int:
-    """Exercise 4.2: the learner updates per DQN training step implied by the settings.
+    """Exercise 4.3: the learner updates per DQN training step implied by the settings.
 
     Args:
         answer: The learner's count, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.2"``.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.3"``.
         settings: The run's settings, from which RLlib computes the count.
 
     Returns:
@@ -222,82 +485,157 @@ def check_updates_per_training_step(answer: Any, *, exercise: str, settings: DQN
     return int(result)
 
 
-# --- Exercise 4.3: greedy actions --------------------------------------------------------------
+# --- Exercise 4.4: reading a result dict -------------------------------------------------------
 
 
-def _reference_greedy(q_values: np.ndarray) -> np.ndarray:
-    return np.asarray(q_values).argmax(axis=-1)
+def reference_result_reader(result: Mapping[str, Any]) -> tuple[int, float]:
+    """Exercise 4.4's reference: lifetime env steps and the greedy evaluation's mean return.
+
+    The return is NaN when the result holds no evaluation (an iteration that did not
+    evaluate, or a config without ``.evaluation(...)``).
+    """
+    steps = int(result[ENV_RUNNER_RESULTS][NUM_ENV_STEPS_SAMPLED_LIFETIME])
+    evaluation = result.get(EVALUATION_RESULTS, {}).get(ENV_RUNNER_RESULTS, {})
+    return steps, float(evaluation.get(EPISODE_RETURN_MEAN, math.nan))
 
 
-def check_greedy_actions(
-    answer: Callable[[np.ndarray], Any] | None, *, exercise: str
-) -> Callable[[np.ndarray], np.ndarray]:
-    """Exercise 4.3: a function from Q-values of shape ``(batch, actions)`` to greedy actions.
+def _runner_metrics(
+    return_mean: float, return_max: float, episodes: int, steps: int, lifetime: int
+) -> dict[str, Any]:
+    """An env runner group's metrics as a result dict holds them (those the checker reads)."""
+    return {
+        EPISODE_RETURN_MEAN: return_mean,
+        EPISODE_RETURN_MAX: return_max,
+        EPISODE_LEN_MEAN: return_mean,  # CartPole: one reward per step
+        NUM_EPISODES: episodes,
+        NUM_ENV_STEPS_SAMPLED: steps,
+        NUM_ENV_STEPS_SAMPLED_LIFETIME: lifetime,
+    }
 
-    Tries the function on crafted batches (2 and 3 actions, a batch of one, negative
-    Q-values) and names the usual slips: the wrong axis, argmin, returning the values
-    instead of the actions, floats instead of integers.
+
+CAPTURED_RESULTS = (
+    {
+        ENV_RUNNER_RESULTS: _runner_metrics(42.895833, 84.0, 11, 549, 2189),
+        NUM_ENV_STEPS_SAMPLED_LIFETIME: 2189.0,
+        LEARNER_RESULTS: {
+            DEFAULT_MODULE_ID: {QF_LOSS_KEY: 4.837812, NUM_MODULE_STEPS_TRAINED_LIFETIME: 54720.0}
+        },
+        EVALUATION_RESULTS: {ENV_RUNNER_RESULTS: _runner_metrics(93.666667, 97.0, 3, 774, 774)},
+    },
+    {
+        ENV_RUNNER_RESULTS: _runner_metrics(18.89375, 42.0, 29, 547, 1093),
+        NUM_ENV_STEPS_SAMPLED_LIFETIME: 1093.0,
+        LEARNER_RESULTS: {
+            DEFAULT_MODULE_ID: {QF_LOSS_KEY: 1.199475, NUM_MODULE_STEPS_TRAINED_LIFETIME: 19648.0}
+        },
+    },
+)
+"""Two ``algo.train()`` results of the course's config in fast mode, cut to the metrics that
+matter here (values as RLlib 2.61 reported them, rounded): the 4th iteration of a run with
+``.evaluation(evaluation_interval=2, ...)``, which evaluated in it, and the 2nd of a run
+without evaluation, whose result has no ``EVALUATION_RESULTS`` at all."""
+
+
+def check_result_reader(
+    answer: Any, *, exercise: str, results: Sequence[Mapping[str, Any]] = ()
+) -> Callable[[Mapping[str, Any]], tuple[int, float]]:
+    """Exercise 4.4: a function ``result -> (env_steps, greedy_return)`` for ``algo.train()``.
+
+    Runs the function on ``results`` (the notebook's own loop) and on
+    :data:`CAPTURED_RESULTS`, and names the usual slips: the training return (exploration on)
+    instead of the evaluation's, this iteration's env steps instead of the lifetime count,
+    the evaluation runners' steps, a result without evaluation that raises or gives no NaN.
 
     Args:
         answer: The learner's function, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.3"``.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.4"``.
+        results: Real result dicts to try it on as well.
 
     Returns:
-        The answer if right, else ``lambda q: q.argmax(axis=-1)``.
+        The answer if right, else :func:`reference_result_reader`.
     """
-    cases = [
-        np.array([[1.0, 2.0], [3.0, -1.0], [0.5, 0.25], [-2.0, -1.0], [0.0, 4.0]]),
-        np.array([[0.1, 0.9, 0.3], [2.0, -1.0, 1.5]]),
-        np.array([[-3.0, -5.0]]),
-    ]
+    cases = [*results, *CAPTURED_RESULTS]
 
     def check(function: Any) -> str:
         require(
             callable(function),
-            f"Expected a function q_values -> actions, got {describe(function)}.",
+            f"Expected a function result -> (env_steps, greedy_return), got {describe(function)}.",
         )
-        for q_values in cases:
-            expected = q_values.argmax(axis=-1)
+        for result in cases:
+            has_evaluation = EVALUATION_RESULTS in result
             try:
-                actions = function(q_values.copy())
+                answer_pair = function(result)
+            except KeyError as error:
+                if not has_evaluation:
+                    raise ExerciseError(
+                        f"On a result without evaluation it raised KeyError {error}. An "
+                        "iteration that does not evaluate (or a config without "
+                        ".evaluation(...)) has no result[EVALUATION_RESULTS]: return math.nan "
+                        "as the greedy return then, e.g. with .get(EVALUATION_RESULTS, {})."
+                    ) from error
+                raise ExerciseError(f"It raised KeyError {error}; check the keys.") from error
             except Exception as error:  # the learner's function: report whatever it raises
                 raise ExerciseError(
-                    f"Calling it on Q-values of shape {q_values.shape} raised "
-                    f"{type(error).__name__}: {error}"
+                    f"Calling it on a result raised {type(error).__name__}: {error}"
                 ) from error
-            actions = np.asarray(actions)
-            shape = q_values.shape
-            if actions.shape == (shape[1],) and shape[0] != shape[1]:
-                raise ExerciseError(
-                    f"For Q-values of shape {shape} it returns shape {actions.shape}: one "
-                    "entry per action. The argmax runs over the actions, the last axis: "
-                    "argmax(axis=-1)."
-                )
             require(
-                actions.shape == (shape[0],),
-                f"For Q-values of shape {shape} it returns shape {actions.shape}; expected "
-                f"one action per row, shape ({shape[0]},).",
+                isinstance(answer_pair, tuple | list) and len(answer_pair) == 2,
+                f"It returned {describe(answer_pair)}; expected a pair (env_steps, greedy_return).",
             )
-            if np.array_equal(actions, q_values.argmin(axis=-1)):
+            steps, greedy = answer_pair
+            want_steps, want_greedy = reference_result_reader(result)
+            runners = result[ENV_RUNNER_RESULTS]
+            evaluation = result.get(EVALUATION_RESULTS, {}).get(ENV_RUNNER_RESULTS, {})
+            require(
+                isinstance(steps, numbers.Real) and isinstance(greedy, numbers.Real),
+                f"It returned ({steps!r}, {greedy!r}); both should be numbers (the greedy "
+                "return NaN when there is no evaluation).",
+            )
+            if math.isclose(steps, want_greedy) and math.isclose(greedy, want_steps):
+                raise ExerciseError("The pair is the wrong way round: (env_steps, greedy_return).")
+            if steps != want_steps:
+                if steps == runners[NUM_ENV_STEPS_SAMPLED] != want_steps:
+                    raise ExerciseError(
+                        f"env_steps {steps:g} is this iteration's count (NUM_ENV_STEPS_SAMPLED); "
+                        f"the run's total so far is NUM_ENV_STEPS_SAMPLED_LIFETIME ({want_steps})."
+                    )
+                if evaluation and steps in (
+                    evaluation[NUM_ENV_STEPS_SAMPLED],
+                    evaluation[NUM_ENV_STEPS_SAMPLED_LIFETIME],
+                ):
+                    raise ExerciseError(
+                        f"env_steps {steps:g} counts the evaluation's env steps; training's are "
+                        "result[ENV_RUNNER_RESULTS][NUM_ENV_STEPS_SAMPLED_LIFETIME]."
+                    )
                 raise ExerciseError(
-                    "It picks the action with the LOWEST Q-value; greedy means the highest."
+                    f"env_steps is {steps!r}, expected {want_steps}: "
+                    "result[ENV_RUNNER_RESULTS][NUM_ENV_STEPS_SAMPLED_LIFETIME]."
                 )
-            if np.allclose(actions, q_values.max(axis=-1)) and not np.array_equal(
-                actions, expected
+            if math.isnan(want_greedy):
+                require(
+                    math.isnan(greedy),
+                    f"For a result without evaluation it returned {greedy!r} as the greedy "
+                    "return; there is none to read: return math.nan (train() and the "
+                    "history use NaN for 'not evaluated').",
+                )
+                continue
+            if math.isclose(greedy, runners[EPISODE_RETURN_MEAN]) and not math.isclose(
+                greedy, want_greedy
             ):
                 raise ExerciseError(
-                    "It returns the largest Q-value of each row, not the action that has it. "
-                    "Hint: argmax, not max."
+                    f"{greedy:.1f} is the training episodes' mean return, played with "
+                    "epsilon-greedy exploration (result[ENV_RUNNER_RESULTS]); the greedy one is "
+                    "under result[EVALUATION_RESULTS][ENV_RUNNER_RESULTS]."
                 )
             require(
-                np.issubdtype(actions.dtype, np.integer),
-                f"The actions have dtype {actions.dtype}; env.step expects integer actions.",
+                math.isclose(greedy, want_greedy),
+                f"The greedy return is {greedy!r}, expected {want_greedy:.3f}: "
+                "result[EVALUATION_RESULTS][ENV_RUNNER_RESULTS][EPISODE_RETURN_MEAN].",
             )
-            require(
-                np.array_equal(actions, expected),
-                f"For Q-values {q_values.tolist()} it returns {actions.tolist()}, expected "
-                f"{expected.tolist()}.",
-            )
-        return "one integer action per row, the one with the highest Q-value."
+        source = "your loop's results and two captured ones" if results else "two captured results"
+        return (
+            f"on {source}: the lifetime env steps, and the evaluation's greedy return or NaN "
+            "where the result has none."
+        )
 
-    return checked(exercise, answer, check, lambda: _reference_greedy)
+    return checked(exercise, answer, check, lambda: reference_result_reader)

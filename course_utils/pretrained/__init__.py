@@ -1,0 +1,65 @@
+"""The agent shipped with the course: DQN trained with the default settings, seed 0.
+
+Notebook 04 continues with this agent when the learner's own run did not solve the dict
+CartPole (fast mode never does) or was skipped, so the rest of the notebook still has a
+trained agent to evaluate, restore, export and watch. The folder holds:
+
+- :data:`POLICY`, ``policy.pt``: the greedy Q-network in
+  :func:`course_utils.evaluation.export_policy`'s format (loads with PyTorch alone);
+- :data:`CHECKPOINT`, ``checkpoint/``: the algorithm's RLlib checkpoint at the end of the same
+  run, without the course's replay buffer (see :data:`LEFT_OUT`), restored with
+  :func:`course_utils.training.restore` or RLlib's ``Algorithm.from_checkpoint``;
+- :data:`INFO`, ``agent.json``: the settings, how the run ended, the versions it was made with.
+
+``scripts/make_pretrained.py`` makes all three (``.venv/bin/python scripts/make_pretrained.py``);
+``tests/test_pretrained.py`` checks that the policy solves and that the checkpoint restores to
+the same actions. This module imports neither Ray nor torch.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+DIRECTORY = Path(__file__).resolve().parent
+"""The folder of the shipped agent."""
+
+POLICY = DIRECTORY / "policy.pt"
+"""The shipped greedy policy, :func:`course_utils.evaluation.load_policy` reads it."""
+
+CHECKPOINT = DIRECTORY / "checkpoint"
+"""The shipped RLlib checkpoint of the same agent."""
+
+INFO = DIRECTORY / "agent.json"
+"""What the shipped agent is: settings, run summary, versions, the command that made it."""
+
+LEFT_OUT = ("course_replay",)
+"""State left out of the shipped checkpoint: the course's replay buffer (its 50,000 slots
+are preallocated, about 2.9 MB however few are filled). Restored, the algorithm acts as
+trained and would train on from an empty buffer, as RLlib's own DQN always does."""
+
+
+def info() -> dict[str, Any]:
+    """The contents of ``agent.json``.
+
+    Raises:
+        FileNotFoundError: If the shipped agent is missing, with the command that makes it.
+    """
+    if not INFO.is_file():
+        raise FileNotFoundError(
+            f"No shipped agent in {DIRECTORY}. Make it with "
+            "`.venv/bin/python scripts/make_pretrained.py`."
+        )
+    return json.loads(INFO.read_text(encoding="utf-8"))
+
+
+def summary() -> str:
+    """One line on the shipped agent, e.g. for notebook 04's fallback message."""
+    details = info()
+    run = details["run"]
+    return (
+        f"DQN with the course's default settings, seed {details['settings']['seed']}: solved "
+        f"after {run['env_steps']:,} env steps, greedy mean return "
+        f"{details['greedy_mean_return']:.1f} over {details['greedy_episodes']} episodes"
+    )
