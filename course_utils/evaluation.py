@@ -5,7 +5,10 @@ Two kinds of policy run here, both as "a batch of dict observations in, actions 
 - an RLlib ``RLModule`` straight from training (:func:`module_q_values`, :func:`evaluate_module`),
   dict model or flattened baseline: the module's observation space says which;
 - an exported policy file (:func:`export_policy`), loaded with torch alone by
-  :func:`load_policy`: the form to ship into an application.
+  :func:`load_policy`: the form to ship into an application. It takes each key in the dtype
+  RLlib hands the module (a uint8 image as uint8, a ``Discrete`` as int64, floats as
+  float32; :func:`network_dtype`), and checks keys, shapes, dtypes, categorical ranges and
+  finite numbers before it acts, refusing a wrong observation with :class:`ObservationError`.
 
 This module imports no Ray at the top, so ``python -m course_utils evaluate`` and a deployed
 application never start (or even import) Ray.
@@ -17,7 +20,7 @@ import copy
 import dataclasses
 import json
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -27,15 +30,132 @@ import torch
 from torch import nn
 
 from course_utils.envs import ENV_ID
+from course_utils.replay import flatten_paths, unflatten_paths
 
 POLICY_FORMAT = "rllib-dict-obs-course/policy-v1"
-"""Tag written into every exported policy; :func:`load_policy` checks it."""
+"""Tag written into every exported policy; :func:`load_policy` checks it. Files written before
+per-key dtypes (no ``inputs`` in the metadata: every key float32) carry the same tag and load."""
 
-ObservationBatch = dict[str, np.ndarray]
-"""A batch of dict observations: each key maps to an array of shape ``(batch, ...)``."""
+ObservationBatch = dict[str, Any]
+"""A batch of dict observations: each key maps to an array of shape ``(batch, ...)``, or, for
+a nested ``Dict`` key, to such a dict."""
 
 GreedyPolicy = Callable[[ObservationBatch], np.ndarray]
 """Anything that maps an observation batch to one integer action per row."""
+
+
+class ObservationError(ValueError):
+    """A wrong observation handed to a :class:`TorchPolicy`, refused before the network runs.
+
+    Every check of :meth:`TorchPolicy.network_inputs` and :meth:`TorchPolicy.act` raises
+    this one type, a missing key included, so an application catches every wrong observation
+    in one ``except ObservationError``. It is a ``ValueError`` only, not a ``KeyError``: the
+    caller passed a wrong argument and looked nothing up (and a ``KeyError`` prints its
+    message in quotes). The message names the key, what it got, what the policy expects, and
+    the fix.
+
+    Example:
+        >>> metadata = {"keys": ["cart"], "shapes": {"cart": [2]}}  # one float32 key
+        >>> policy = TorchPolicy(lambda inputs: torch.zeros(1, 2), metadata)
+        >>> try:
+        ...     policy({"cart": np.array([[np.nan, 0.0]])})
+        ... except ObservationError as error:
+        ...     print(str(error).split(". The policy")[0])
+        observations['cart'] holds NaN or infinite numbers in row(s) [0], e.g. [nan, 0.0]
+    """
+
+
+@dataclasses.dataclass(frozen=True)
+class InputSpec:
+    """What an exported policy takes under one observation key (a leaf of a nested dict).
+
+    Attributes:
+        path: The key, and the keys inside a nested ``Dict`` that lead to it.
+        shape: The shape of one observation's value (without the batch axis).
+        dtype: The NumPy dtype the network receives it in: the dtype RLlib hands the
+            RLModule, floats as float32 and integers and booleans unchanged.
+        low: For a categorical key (``Discrete``, ``MultiDiscrete``, ``MultiBinary``), the
+            smallest value allowed (a number, or a nested list per component); else None.
+        high: The largest value allowed, like ``low``.
+    """
+
+    path: tuple[str, ...]
+    shape: tuple[int, ...]
+    dtype: str
+    low: Any = None
+    high: Any = None
+
+    @property
+    def name(self) -> str:
+        """How messages name the key, e.g. ``observations['camera']``."""
+        return _key_name(self.path)
+
+
+def _key_name(path: tuple[str, ...], root: str = "observations") -> str:
+    return root + "".join(f"[{key!r}]" for key in path)
+
+
+def network_dtype(space: gym.Space) -> np.dtype:
+    """The dtype an RLlib module receives a key of this space in, on the new API stack.
+
+    RLlib stacks the episodes' observations keeping their dtype, then converts with
+    ``convert_to_torch_tensor`` (``ray/rllib/utils/torch_utils.py``), which turns float
+    arrays into float32 (float16 excepted, which the branch then casts to float32: the same
+    values) and leaves integer and boolean arrays as they are.
+
+    Example:
+        >>> network_dtype(gym.spaces.Box(0, 255, (4, 4, 1), np.uint8))
+        dtype('uint8')
+        >>> network_dtype(gym.spaces.Box(-1.0, 1.0, (2,), np.float64))
+        dtype('float32')
+    """
+    dtype = np.dtype(space.dtype)
+    return np.dtype(np.float32) if np.issubdtype(dtype, np.floating) else dtype
+
+
+def input_specs(observation_space: gym.spaces.Dict, path: tuple[str, ...] = ()) -> list[InputSpec]:
+    """One :class:`InputSpec` per (possibly nested) key of a ``Dict`` observation space.
+
+    Raises:
+        ValueError: If a sub-space is none of Box, Discrete, MultiDiscrete, MultiBinary, Dict.
+    """
+    specs: list[InputSpec] = []
+    for key, space in observation_space.spaces.items():
+        key_path = (*path, key)
+        if isinstance(space, gym.spaces.Dict):
+            specs += input_specs(space, key_path)
+            continue
+        low = high = None
+        if isinstance(space, gym.spaces.Discrete):
+            low, high = int(space.start), int(space.start + space.n - 1)
+        elif isinstance(space, gym.spaces.MultiDiscrete):
+            low, high = space.start.tolist(), (space.start + space.nvec - 1).tolist()
+        elif isinstance(space, gym.spaces.MultiBinary):
+            low, high = 0, 1
+        elif not isinstance(space, gym.spaces.Box):
+            raise ValueError(
+                f"{_key_name(key_path)} has the space {space}; an exported policy takes Box, "
+                "Discrete, MultiDiscrete, MultiBinary and nested Dict keys."
+            )
+        specs.append(InputSpec(key_path, tuple(space.shape), network_dtype(space).name, low, high))
+    return specs
+
+
+def _specs_from_metadata(metadata: dict[str, Any]) -> list[InputSpec]:
+    if "inputs" not in metadata:  # Written before per-key dtypes: flat float32 keys.
+        return [
+            InputSpec((key,), tuple(metadata["shapes"][key]), "float32") for key in metadata["keys"]
+        ]
+    return [
+        InputSpec(
+            tuple(entry["path"]),
+            tuple(entry["shape"]),
+            entry["dtype"],
+            entry.get("low"),
+            entry.get("high"),
+        )
+        for entry in metadata["inputs"]
+    ]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,14 +176,20 @@ class EvaluationResult:
         return float(np.std(self.returns))
 
 
-def as_float_tensor(values: Any) -> torch.Tensor:
-    """A float32 tensor of an array (what every network here takes)."""
-    return torch.as_tensor(np.asarray(values, dtype=np.float32))
+def stack_observations(observations: list[dict[str, Any]]) -> ObservationBatch:
+    """Stacks single dict observations into one batch, key by key (nested dicts too).
 
-
-def stack_observations(observations: list[dict[str, np.ndarray]]) -> ObservationBatch:
-    """Stacks single dict observations into one batch, key by key."""
-    return {key: np.stack([obs[key] for obs in observations]) for key in observations[0]}
+    Each key keeps its dtype: a uint8 image stays uint8, a ``Discrete`` value becomes int64.
+    """
+    first = observations[0]
+    return {
+        key: (
+            stack_observations([obs[key] for obs in observations])
+            if isinstance(first[key], Mapping)
+            else np.stack([obs[key] for obs in observations])
+        )
+        for key in first
+    }
 
 
 def run_greedy_episodes(
@@ -121,28 +247,65 @@ class QNetwork(nn.Module):
     """An RLlib DQN module's Q-value path as a plain ``nn.Module``: dict in, Q-values out.
 
     For the flattened baseline it also does what RLlib's ``FlattenObservations`` connector
-    does outside the module: concatenates the keys in sorted order.
+    does outside the module: the keys in sorted order (at every level of a nested dict),
+    ``Discrete`` and ``MultiDiscrete`` keys one-hot encoded (as RLlib's ``one_hot``, from 0),
+    every other key flattened, all as float32, concatenated.
     """
 
-    def __init__(self, rl_module: nn.Module, *, keys: list[str]) -> None:
+    def __init__(self, rl_module: nn.Module, *, observation_space: gym.spaces.Dict) -> None:
         super().__init__()
         self.rl_module = rl_module
         self.flatten = takes_flat_observations(rl_module)
-        self.keys = sorted(keys) if self.flatten else list(keys)
-
-    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Returns Q-values of shape ``(batch, num_actions)``."""
+        self.leaves: list[tuple[str, ...]] = []
+        self.flatteners = nn.ModuleList()
         if self.flatten:
-            batch = observations[self.keys[0]].shape[0]
-            inputs: Any = torch.cat([observations[k].reshape(batch, -1) for k in self.keys], -1)
-        else:
-            inputs = observations
+            from course_utils.models import OneHot, ToFloat
+
+            for path, space in sorted(flatten_paths(observation_space).items()):
+                if isinstance(space, gym.spaces.Discrete):
+                    layer = OneHot((int(space.n),), (0,)).build()
+                elif isinstance(space, gym.spaces.MultiDiscrete):
+                    sizes = tuple(int(n) for n in space.nvec.ravel())
+                    layer = OneHot(sizes, (0,) * len(sizes)).build()
+                else:
+                    layer = ToFloat(flatten=True).build()
+                self.leaves.append(path)
+                self.flatteners.append(layer)
+
+    def forward(self, observations: dict[str, Any]) -> torch.Tensor:
+        """Returns Q-values of shape ``(batch, num_actions)``."""
+        inputs: Any = observations
+        if self.flatten:
+            parts = []
+            for path, layer in zip(self.leaves, self.flatteners, strict=True):
+                value: Any = observations
+                for key in path:
+                    value = value[key]
+                parts.append(layer(value))
+            inputs = torch.cat(parts, dim=-1)
         # RLlib's Columns.OBS and QF_PREDS, spelled out: this module must import without Ray.
         return self.rl_module.compute_q_values({"obs": inputs})["qf_preds"]
 
 
-def module_q_values(rl_module: nn.Module, observations: ObservationBatch) -> np.ndarray:
-    """Q-values of an RLlib DQN module for a batch, flattened as RLlib does if it reads flat.
+def module_q_values(
+    rl_module: nn.Module,
+    observations: ObservationBatch,
+    *,
+    observation_space: gym.spaces.Dict | None = None,
+) -> np.ndarray:
+    """Q-values of an RLlib DQN module for a batch, its inputs converted as RLlib converts them.
+
+    A dict module gets the batch through RLlib's own NumPy-to-torch conversion (what its
+    ``NumpyToTensor`` connector piece calls): floats as float32, integers (a uint8 image, a
+    ``Discrete`` value) unchanged. A flattened baseline gets it flattened by the function
+    RLlib's ``FlattenObservations`` connector calls.
+
+    Args:
+        rl_module: An RLlib DQN module (``algo.get_module()``).
+        observations: A batch of dict observations.
+        observation_space: The env's ``Dict`` space; needed only for a flattened module whose
+            dict has ``Discrete`` or ``MultiDiscrete`` keys, which the connector one-hot
+            encodes (without it they would be read as plain numbers).
 
     Returns:
         A numpy array of shape ``(batch, num_actions)``.
@@ -150,14 +313,22 @@ def module_q_values(rl_module: nn.Module, observations: ObservationBatch) -> np.
     from ray.rllib.algorithms.dqn.default_dqn_rl_module import QF_PREDS
     from ray.rllib.core.columns import Columns
     from ray.rllib.utils.numpy import flatten_inputs_to_1d_tensor
+    from ray.rllib.utils.spaces.space_utils import get_base_struct_from_space
+    from ray.rllib.utils.torch_utils import convert_to_torch_tensor
 
     if takes_flat_observations(rl_module):
+        structure = (
+            get_base_struct_from_space(observation_space) if observation_space is not None else None
+        )
         # The same function RLlib's FlattenObservations connector calls.
-        inputs: Any = as_float_tensor(flatten_inputs_to_1d_tensor(observations, batch_axis=True))
+        inputs = flatten_inputs_to_1d_tensor(observations, spaces_struct=structure, batch_axis=True)
     else:
-        inputs = {key: as_float_tensor(value) for key, value in observations.items()}
+        # Arrays first: RLlib's conversion would walk a list as a structure of numbers.
+        arrays = {path: np.asarray(value) for path, value in flatten_paths(observations).items()}
+        inputs = unflatten_paths(arrays)
     with torch.no_grad():
-        return rl_module.compute_q_values({Columns.OBS: inputs})[QF_PREDS].numpy()
+        batch = {Columns.OBS: convert_to_torch_tensor(inputs)}
+        return rl_module.compute_q_values(batch)[QF_PREDS].numpy()
 
 
 def module_policy(rl_module: nn.Module) -> GreedyPolicy:
@@ -178,29 +349,49 @@ def evaluate_module(rl_module: nn.Module, *, episodes: int = 20, seed: int = 0) 
 def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: gym.Space) -> Path:
     """Writes the module's greedy Q-network as a ``torch.export`` file; needs no Ray to load.
 
+    The program takes each key in the dtype RLlib hands the module (:func:`network_dtype`:
+    a uint8 image as uint8, a ``Discrete`` value as int64, floats as float32), so the
+    conversions inside the network (an image's scaling, a one-hot) run on the same values.
+
     Args:
         rl_module: The trained RLlib DQN module (``algo.get_module()``).
         path: Output file, conventionally ``policy.pt``.
-        observation_space: The env's ``Dict`` observation space (keys, shapes).
+        observation_space: The env's ``Dict`` observation space (keys, shapes, dtypes).
 
     Returns:
         The path written.
+
+    Raises:
+        ValueError: If the space is not a ``Dict`` or holds a key no policy can take.
     """
-    keys = list(observation_space.spaces)
-    network = QNetwork(copy.deepcopy(rl_module).cpu().eval(), keys=keys)
-    example = {
-        key: torch.zeros((2, *space.shape), dtype=torch.float32)
-        for key, space in observation_space.spaces.items()
-    }
+    if not isinstance(observation_space, gym.spaces.Dict):
+        raise ValueError(
+            f"export_policy needs the env's Dict observation space, got {observation_space}."
+        )
+    specs = input_specs(observation_space)
+    network = QNetwork(copy.deepcopy(rl_module).cpu().eval(), observation_space=observation_space)
+    example = unflatten_paths(
+        {spec.path: torch.zeros((2, *spec.shape), dtype=_torch_dtype(spec)) for spec in specs}
+    )
     batch = torch.export.Dim("batch", min=1)
-    dynamic = {"observations": {key: {0: batch} for key in keys}}
+    dynamic = {"observations": unflatten_paths({spec.path: {0: batch} for spec in specs})}
     with torch.no_grad():
         program = torch.export.export(network, (example,), dynamic_shapes=dynamic)
     metadata = {
         "format": POLICY_FORMAT,
-        "keys": keys,
-        "shapes": {key: list(space.shape) for key, space in observation_space.spaces.items()},
+        "keys": list(observation_space.spaces),
+        "shapes": unflatten_paths({spec.path: list(spec.shape) for spec in specs}),
         "flatten": network.flatten,
+        "inputs": [
+            {
+                "path": list(spec.path),
+                "shape": list(spec.shape),
+                "dtype": spec.dtype,
+                "low": spec.low,
+                "high": spec.high,
+            }
+            for spec in specs
+        ],
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -211,8 +402,187 @@ def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: 
     return path
 
 
+def _torch_dtype(spec: InputSpec) -> torch.dtype:
+    return torch.from_numpy(np.zeros(0, spec.dtype)).dtype
+
+
+def _describe(values: np.ndarray) -> str:
+    return f"an array of shape {values.shape} and dtype {values.dtype}"
+
+
+def _expected(spec: InputSpec, *, batch: bool) -> str:
+    """What a key takes, e.g. ``shape (batch, 2) of float32``."""
+    dims = ", ".join((["batch"] if batch else []) + list(map(str, spec.shape)))
+    return f"shape ({dims}{',' if len(spec.shape) + batch == 1 else ''}) of {spec.dtype}"
+
+
+def _count(spec: InputSpec) -> str:
+    """How many numbers one observation holds under the key, e.g. ``2 numbers``."""
+    size = int(np.prod(spec.shape))
+    return f"{size} number{'s' if size != 1 else ''}"
+
+
+def _numbers(values: Any, spec: InputSpec, *, root: str) -> np.ndarray:
+    """The value as a NumPy array of numbers, or an ObservationError that says what it is.
+
+    ``root`` names the argument as in :func:`_gather`: ``"observations"`` for a batch (the
+    value then has a batch axis), ``"observation"`` for the one observation of ``act``.
+    """
+    name, expected = _key_name(spec.path, root), _expected(spec, batch=root == "observations")
+    try:
+        array = np.asarray(values)
+    except ValueError as error:  # NumPy refuses nested lists of uneven lengths.
+        raise ObservationError(
+            f"{name} is a nested list of uneven lengths, not one array ({error}); the policy "
+            f"expects {expected}. Fix: give every observation the {_count(spec)} of "
+            "this key's space."
+        ) from error
+    if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_):
+        raise ObservationError(
+            f"{name} is {_describe(array)}, not numbers; the policy expects {expected}. "
+            "Fix: pass the environment's observation for this key."
+        )
+    return array
+
+
+def _converted(values: Any, spec: InputSpec) -> np.ndarray:
+    """One key's batch as the network takes it, or an ObservationError that says what is wrong."""
+    raw = _numbers(values, spec, root="observations")
+    expected = _expected(spec, batch=True)
+    if raw.shape == spec.shape:
+        raise ObservationError(
+            f"{spec.name} is {_describe(raw)}: one observation without its batch axis. The "
+            f"policy expects {expected}. Fix: call policy.act(observation) for one "
+            f"observation, or add the batch axis ({spec.name}[None])."
+        )
+    if raw.shape[1:] != spec.shape or raw.ndim != len(spec.shape) + 1:
+        transposed = len(spec.shape) == 1 and raw.ndim == 2 and raw.shape[0] == spec.shape[0]
+        fix = (
+            f"it looks transposed, one column per observation: pass {spec.name}.T"
+            if transposed
+            else f"give each row the {_count(spec)} of one observation of this key's "
+            "space, from the env the policy was trained on (stack_observations stacks them)"
+        )
+        raise ObservationError(
+            f"{spec.name} is {_describe(raw)}; the policy expects {expected}. Fix: {fix}."
+        )
+    if not len(raw):
+        raise ObservationError(
+            f"{spec.name} is {_describe(raw)}: no observation. The policy acts on batches of "
+            "at least one (it was exported for those). Fix: call it only when there is an "
+            "observation to act on."
+        )
+    target = np.dtype(spec.dtype)
+    if not np.issubdtype(target, np.floating):
+        if np.issubdtype(raw.dtype, np.floating):
+            raise ObservationError(
+                f"{spec.name} is {_describe(raw)}; the policy expects {expected}: whole "
+                "numbers, as the environment gives them (pixels 0-255 for a uint8 image, "
+                "category numbers). Fix: pass the observation unchanged (the policy scales "
+                "images and one-hot encodes categories itself), or .astype(np."
+                f"{target.name}) if the values are whole numbers."
+            )
+        cast = raw.astype(target)
+        if not np.array_equal(cast.astype(raw.dtype), raw):
+            raise ObservationError(
+                f"{spec.name} is {_describe(raw)} with values from {raw.min()} to {raw.max()}, "
+                f"which {target.name} cannot hold; the policy expects {expected}. Fix: pass "
+                "the environment's observation unchanged."
+            )
+        raw = cast
+    if spec.low is not None:
+        rows = raw.reshape(len(raw), -1)
+        low = np.broadcast_to(np.asarray(spec.low), spec.shape).reshape(1, -1)
+        high = np.broadcast_to(np.asarray(spec.high), spec.shape).reshape(1, -1)
+        bad = np.flatnonzero(((rows < low) | (rows > high)).any(axis=1))
+        if bad.size:
+            raise ObservationError(
+                f"{spec.name} holds {raw[bad[0]].tolist()} in row {int(bad[0])}, outside the "
+                f"values its space allows (from {spec.low} to {spec.high}), the only ones the "
+                "network was trained on. Fix: pass values of the environment's space."
+            )
+    with np.errstate(over="ignore"):  # A float64 beyond float32's range: reported below.
+        values = raw.astype(target, copy=False)
+    if np.issubdtype(target, np.floating):
+        bad = np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).all(axis=1))
+        if bad.size:
+            example = raw[bad[0]]
+            what = (
+                f"numbers too large for {target.name} (at most {np.finfo(target).max:.1e}), "
+                "infinite once converted,"
+                if np.isfinite(example).all()
+                else "NaN or infinite numbers"
+            )
+            more = f" and {bad.size - 10} more" if bad.size > 10 else ""
+            raise ObservationError(
+                f"{spec.name} holds {what} in row(s) {bad[:10].tolist()}{more}, e.g. "
+                f"{example.tolist()}. The policy expects finite numbers (a network turns NaN "
+                "into some action without complaint). Fix: check the sensor or the code that "
+                "builds the observation."
+            )
+    return values
+
+
+def _gather(
+    observations: Any,
+    expected: dict[str, Any],
+    path: tuple[str, ...] = (),
+    *,
+    root: str = "observations",
+) -> dict[tuple[str, ...], Any]:
+    """The value for every leaf of ``expected``, with errors for wrong keys.
+
+    ``root`` names the argument in messages: ``"observations"`` for a batch, ``"observation"``
+    for the single observation :meth:`TorchPolicy.act` takes.
+    """
+    name = _key_name(path, root)
+    if not isinstance(observations, Mapping):
+        shown = (
+            _describe(observations)
+            if isinstance(observations, np.ndarray)
+            else type(observations).__name__
+        )
+        example = (
+            "the env's observation"
+            if root == "observation"
+            else "stack_observations of the env's observations"
+        )
+        raise ObservationError(
+            f"{name} is {shown}, not a dict; the policy expects a dict with the keys "
+            f"{list(expected)}. Fix: pass {{key: value}}, e.g. {example}."
+        )
+    missing = [key for key in expected if key not in observations]
+    if missing:
+        raise ObservationError(
+            f"{name} lacks the key(s) {missing}; the policy needs {list(expected)}, got "
+            f"{list(observations)}. Fix: pass every key of the env the policy was trained on."
+        )
+    extra = [key for key in observations if key not in expected]
+    if extra:
+        raise ObservationError(
+            f"{name} has the key(s) {extra}, which the policy was not trained on; it takes "
+            f"{list(expected)}. Fix: pass only those keys, e.g. {{key: obs[key] for key in "
+            f"{list(expected)}}}; a renamed key or another env's observation would be misread."
+        )
+    leaves: dict[tuple[str, ...], Any] = {}
+    for key, node in expected.items():
+        if isinstance(node, InputSpec):
+            leaves[(*path, key)] = observations[key]
+        else:
+            leaves.update(_gather(observations[key], node, (*path, key), root=root))
+    return leaves
+
+
 class TorchPolicy:
     """A greedy policy loaded from :func:`export_policy`'s file, running on torch alone.
+
+    Before the network runs, every batch is checked against what the policy was exported
+    for: the keys, each key's shape and dtype (an integer key, e.g. a uint8 image, takes
+    integers only, since a float there is usually an image already scaled to [0, 1]), the
+    range of a categorical key, finite numbers in a float key, and one batch size for all
+    keys. A mismatch raises :class:`ObservationError`, which names the key, what it got,
+    what it expects and the fix, instead of acting: the network itself would turn any
+    numbers into an action, a NaN included. Notebooks 04 and 05 use it.
 
     Example:
         >>> policy = load_policy("runs/latest/policy.pt")  # doctest: +SKIP
@@ -224,27 +594,75 @@ class TorchPolicy:
         self.network = network
         self.metadata = metadata
         self.keys: list[str] = metadata["keys"]
+        self.inputs = _specs_from_metadata(metadata)
+        self._expected = unflatten_paths({spec.path: spec for spec in self.inputs})
+
+    def network_inputs(self, observations: ObservationBatch) -> dict[str, Any]:
+        """The batch as the network's tensors, after the checks above.
+
+        Raises:
+            ObservationError: If a key the policy was trained on is missing or one it was not
+                trained on is there, a key's value has the wrong shape, a dtype that cannot
+                be cast without changing values, values outside a categorical key's range or
+                NaN or infinite numbers, or the keys' batch sizes differ.
+        """
+        leaves = _gather(observations, self._expected)
+        arrays = {spec.path: _converted(leaves[spec.path], spec) for spec in self.inputs}
+        sizes = {_key_name(path): len(values) for path, values in arrays.items()}
+        if len(set(sizes.values())) > 1:
+            listed = ", ".join(f"{name}: {size}" for name, size in sizes.items())
+            raise ObservationError(
+                f"The keys hold different numbers of observations ({listed}); the policy "
+                "expects one row per observation under every key. Fix: stack the same "
+                "observations under every key (stack_observations does)."
+            )
+        return unflatten_paths(
+            {path: torch.from_numpy(np.ascontiguousarray(a)) for path, a in arrays.items()}
+        )
 
     def q_values(self, observations: ObservationBatch) -> np.ndarray:
         """Q-values of shape ``(batch, num_actions)`` for a batch of dict observations.
 
         Raises:
-            KeyError: If a key the policy was trained on is missing.
+            ObservationError: As :meth:`network_inputs`.
         """
-        missing = [key for key in self.keys if key not in observations]
-        if missing:
-            raise KeyError(f"Observation lacks key(s) {missing}; the policy needs {self.keys}.")
-        inputs = {key: as_float_tensor(observations[key]) for key in self.keys}
+        inputs = self.network_inputs(observations)
         with torch.no_grad():
             return self.network(inputs).numpy()
 
     def __call__(self, observations: ObservationBatch) -> np.ndarray:
-        """Greedy actions, one per row of the batch."""
+        """Greedy actions, one per row of the batch.
+
+        Raises:
+            ObservationError: As :meth:`network_inputs`.
+        """
         return self.q_values(observations).argmax(axis=-1)
 
-    def act(self, observation: dict[str, np.ndarray]) -> int:
-        """The greedy action for one (unbatched) dict observation, as ``env.step`` takes it."""
-        return int(self(stack_observations([observation]))[0])
+    def act(self, observation: Mapping[str, Any]) -> int:
+        """The greedy action for one (unbatched) dict observation, as ``env.step`` takes it.
+
+        Raises:
+            ObservationError: If it is not a dict, lacks or adds a key, or a key's value is
+                not the shape of one observation (a batch passed here included), or as
+                :meth:`network_inputs` for the batch of one it makes.
+        """
+        leaves = _gather(observation, self._expected, root="observation")
+        batch: dict[tuple[str, ...], np.ndarray] = {}
+        for spec in self.inputs:
+            value = _numbers(leaves[spec.path], spec, root="observation")
+            if value.shape != spec.shape:
+                name = _key_name(spec.path, "observation")
+                fix = (
+                    "this is a batch: call the policy itself, policy(observations), not act"
+                    if value.shape[1:] == spec.shape
+                    else f"give {name} the {_count(spec)} of one observation"
+                )
+                raise ObservationError(
+                    f"{name} is {_describe(value)}; the policy expects "
+                    f"{_expected(spec, batch=False)} for one observation. Fix: {fix}."
+                )
+            batch[spec.path] = value[None]
+        return int(self(unflatten_paths(batch))[0])
 
 
 def load_policy(path: str | Path) -> TorchPolicy:

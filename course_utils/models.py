@@ -10,7 +10,10 @@ dict instead:
                                  concat -> trunk MLP -> latent -> DQN's Q heads
     obs["pole"] -> branch MLP --/
 
-- :func:`branch_config` picks each key's sub-network from that key's space.
+- :func:`branch_config` picks each key's sub-network from that key's space: an MLP for a
+  vector, a CNN for an image, one-hot then an MLP for a category, a dict encoder of its own
+  for a nested ``Dict``; keys that RLlib hands over as integers (a uint8 image, a
+  ``Discrete``) are converted inside the branch (:class:`ConvertedInputEncoderConfig`).
 - :class:`DictEncoderConfig` / :class:`DictEncoder`: the branches plus the shared trunk.
 - :class:`DictDQNCatalog`: DQN's catalog with the dict encoder; DQN's own Q heads (dueling,
   distributional) are untouched, and so is what is not the catalog's (double-Q in the loss,
@@ -24,6 +27,7 @@ dict instead:
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -51,16 +55,331 @@ DICT_ENCODER_KEYS = ("branch_hiddens", "branch_activation", "trunk_hiddens", "tr
 (of those it reads ``conv_filters`` and ``conv_activation``, for image keys)."""
 
 SUPPORTED_SUBSPACES = (
-    "a 1-D Box (encoded by an MLP) or a 3-D Box of shape (height, width, channels) "
-    "(encoded by a CNN; give its layers as model_config['conv_filters'])"
+    "a 1-D Box of numbers or a scalar Box (encoded by an MLP); a 3-D Box image of shape "
+    "(height, width, channels), uint8 or float (encoded by a CNN; an integer image is scaled "
+    "to [0, 1] inside the branch); Discrete and MultiDiscrete (one-hot, then an MLP); "
+    "MultiBinary (as 0/1 floats, then an MLP); a nested Dict of these (its own dict encoder)"
 )
 """What :func:`branch_config` can build a sub-network for, quoted in its errors."""
 
 
+# --- Branches for keys that are not float vectors: a conversion, then RLlib's encoder --------
+
+
+@dataclasses.dataclass(frozen=True)
+class OneHot:
+    """Categorical values as one-hot vectors: one block per component, concatenated.
+
+    ``Discrete(n, start)`` is one component (``sizes=(n,)``); ``MultiDiscrete(nvec, start)``
+    one per entry of ``nvec``. A value outside ``start .. start + size - 1`` gives an all-zero
+    block (the exported policy refuses such values before they get here).
+
+    Attributes:
+        sizes: Number of categories of each component.
+        starts: Smallest value of each component (gymnasium's ``start``).
+    """
+
+    sizes: tuple[int, ...]
+    starts: tuple[int, ...]
+
+    @property
+    def width(self) -> int:
+        """Length of the concatenated one-hot vector."""
+        return sum(self.sizes)
+
+    def build(self) -> OneHotLayer:
+        """The layer that does the encoding."""
+        return OneHotLayer(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class ToFloat:
+    """A cast to float32, optionally mapping ``[low, high]`` onto ``[0, 1]`` and flattening.
+
+    Attributes:
+        value_range: ``(low, high)`` of the raw values, mapped onto ``[0, 1]`` (an integer
+            image's bounds, ``(0, 255)`` for uint8 pixels); None: the values are kept.
+        flatten: Whether to flatten each row to one vector (a scalar or a MultiBinary grid).
+    """
+
+    value_range: tuple[float, float] | None = None
+    flatten: bool = False
+
+    def build(self) -> ToFloatLayer:
+        """The layer that does the conversion."""
+        return ToFloatLayer(self)
+
+
+class OneHotLayer(nn.Module):
+    """The layer of :class:`OneHot`: integer tensor ``(B, ...)`` in, ``(B, width)`` floats out.
+
+    Written with comparisons rather than ``torch.nn.functional.one_hot``, whose check of the
+    values' range would depend on the data: ``torch.export`` (the exported policy) needs a
+    graph that does not.
+    """
+
+    def __init__(self, spec: OneHot) -> None:
+        super().__init__()
+        self.spec = spec
+        sizes = torch.tensor(spec.sizes)
+        # Not in the state dict: derived from the space, so checkpoints stay as RLlib's own.
+        self.register_buffer("sizes", sizes, persistent=False)
+        self.register_buffer("starts", torch.tensor(spec.starts), persistent=False)
+        self.register_buffer("offsets", torch.cumsum(sizes, 0) - sizes, persistent=False)
+        self.register_buffer("positions", torch.arange(spec.width), persistent=False)
+
+    def forward(self, values: torch.Tensor) -> torch.Tensor:
+        """One-hot encodes each row's components and concatenates them."""
+        values = values.reshape(values.shape[0], -1).long() - self.starts
+        inside = (values >= 0) & (values < self.sizes)
+        index = torch.where(inside, values + self.offsets, -1)
+        return (index.unsqueeze(-1) == self.positions).any(dim=1).float()
+
+    def extra_repr(self) -> str:
+        return f"sizes={self.spec.sizes}, starts={self.spec.starts}"
+
+
+class ToFloatLayer(nn.Module):
+    """The layer of :class:`ToFloat`: any numeric tensor in, float32 out."""
+
+    def __init__(self, spec: ToFloat) -> None:
+        super().__init__()
+        self.spec = spec
+
+    def forward(self, values: torch.Tensor) -> torch.Tensor:
+        """Casts, scales to ``[0, 1]`` if asked, flattens each row if asked."""
+        values = values.to(torch.float32)
+        if self.spec.value_range is not None:
+            low, high = self.spec.value_range
+            values = (values - low) / (high - low)
+        if self.spec.flatten:
+            values = values.reshape(values.shape[0], -1)
+        return values
+
+    def extra_repr(self) -> str:
+        scaled = f"{self.spec.value_range} -> [0, 1]" if self.spec.value_range else "unscaled"
+        return f"{scaled}, flatten={self.spec.flatten}"
+
+
+@dataclasses.dataclass
+class ConvertedInputEncoderConfig(ModelConfig):
+    """A branch that converts its key's raw values, then runs an RLlib encoder on them.
+
+    RLlib hands the module each key in the dtype the environment produced (a uint8 image as
+    uint8, a ``Discrete`` as int64), while its MLP and CNN encoders compute in float32. The
+    conversion is part of the branch, so the RLModule and the exported policy (the same
+    network) read identical values.
+
+    Attributes:
+        conversion: :class:`OneHot` or :class:`ToFloat`.
+        encoder: The RLlib encoder config (an ``MLPEncoderConfig`` or ``CNNEncoderConfig``)
+            sized for the converted values.
+    """
+
+    conversion: OneHot | ToFloat = dataclasses.field(default_factory=ToFloat)
+    encoder: ModelConfig | None = None
+
+    @property
+    @override(ModelConfig)
+    def output_dims(self) -> tuple[int, ...]:
+        """The wrapped encoder's output size."""
+        return self.encoder.output_dims
+
+    @override(ModelConfig)
+    def build(self, framework: str = "torch") -> ConvertedInputEncoder:
+        """Builds the conversion layer and the wrapped encoder."""
+        if framework != "torch":
+            raise ValueError(f"The course's branches are PyTorch; got framework={framework!r}.")
+        return ConvertedInputEncoder(self)
+
+
+class ConvertedInputEncoder(TorchModel, Encoder):
+    """The network of :class:`ConvertedInputEncoderConfig`: ``convert``, then ``encoder``."""
+
+    def __init__(self, config: ConvertedInputEncoderConfig) -> None:
+        TorchModel.__init__(self, config)
+        Encoder.__init__(self, config)
+        self.convert = config.conversion.build()
+        self.encoder = config.encoder.build(framework="torch")
+
+    @override(Model)
+    def _forward(self, inputs: dict, **kwargs) -> dict:
+        return self.encoder({Columns.OBS: self.convert(inputs[Columns.OBS])})
+
+
+def default_conv_filters(image_shape: Sequence[int]) -> list[list[int]]:
+    """The CNN layers for an image key whose model config gives no ``conv_filters``.
+
+    RLlib's own defaults (``get_filter_config`` in ``ray/rllib/models/utils.py``) exist for
+    10, 42, 64, 84 and 96 px square images only and raise for others, e.g. 32 or 48 px.
+
+    Args:
+        image_shape: ``(height, width, channels)``.
+
+    Returns:
+        ``[out_channels, kernel, stride]`` triples: a 5x5 layer with 16 channels, then 3x3
+        layers with 32 channels, all stride 2, until the image is at most 4 px on each side
+        (32 px: 3 layers, 4x4x32 = 512 features out; 48 px: 4 layers, 3x3x32 = 288).
+
+    Example:
+        >>> default_conv_filters((32, 32, 1))
+        [[16, 5, 2], [32, 3, 2], [32, 3, 2]]
+    """
+    # Each stride-2 layer with RLlib's default "same" padding halves the image (rounding
+    # up). Stopping at 4 px keeps the flattened output, which the trunk's first Linear reads,
+    # at most 4x4x32 = 512 features for any image size; RLlib's fixed CNNEncoderConfig
+    # default gives 4x4x64 = 1024 for 32 px and more for larger images. Strided layers, not
+    # a global pool, so the features still say *where* things are (a cart's position). The
+    # 5x5 first kernel: a 1-2 px thin object (a pole) still meets several of its weights.
+    filters = [[16, 5, 2]]
+    size = max(math.ceil(side / 2) for side in image_shape[:2])
+    while size > 4:
+        filters.append([32, 3, 2])
+        size = math.ceil(size / 2)
+    return filters
+
+
+def _key_name(path: Sequence[str]) -> str:
+    """``obs['a']['b']``: how errors name a (nested) observation key."""
+    return "obs" + "".join(f"[{key!r}]" for key in path)
+
+
+def _mlp_config(input_size: int, model_config: Mapping[str, Any]) -> MLPEncoderConfig:
+    hiddens = list(model_config.get("branch_hiddens") or [32])
+    activation = model_config.get("branch_activation", "relu")
+    return MLPEncoderConfig(
+        input_dims=(input_size,),
+        hidden_layer_dims=hiddens[:-1],
+        hidden_layer_activation=activation,
+        output_layer_dim=hiddens[-1],
+        output_layer_activation=activation,
+    )
+
+
+def _image_config(
+    path: Sequence[str], space: spaces.Box, model_config: Mapping[str, Any]
+) -> ModelConfig:
+    height, width, channels = space.shape
+    if channels > 4 and height <= 4 < width:
+        raise ValueError(
+            f"{_key_name(path)} is a 3-D Box of shape {space.shape}, which looks like "
+            "(channels, height, width). RLlib's CNN reads (height, width, channels). Fix: "
+            "move the channel axis last in the environment (np.moveaxis(image, 0, -1)) or "
+            "in a gymnasium.wrappers.TransformObservation wrapper, with the space's shape "
+            f"({space.shape[1]}, {space.shape[2]}, {space.shape[0]})."
+        )
+    cnn = CNNEncoderConfig(
+        input_dims=space.shape,
+        cnn_filter_specifiers=model_config.get("conv_filters") or default_conv_filters(space.shape),
+        cnn_activation=model_config.get("conv_activation", "relu"),
+    )
+    if np.issubdtype(space.dtype, np.floating):
+        if space.dtype == np.float32:
+            return cnn
+        return ConvertedInputEncoderConfig(
+            input_dims=space.shape, conversion=ToFloat(), encoder=cnn
+        )
+    value_range = (float(space.low.min()), float(space.high.max()))
+    return ConvertedInputEncoderConfig(
+        input_dims=space.shape, conversion=ToFloat(value_range=value_range), encoder=cnn
+    )
+
+
+def _unsupported_fix(space: gym.Space) -> str:
+    if isinstance(space, spaces.Box):
+        return (
+            "give an image a channel axis, shape (height, width, 1), or flatten the key to "
+            "1-D, in the environment or in a gymnasium.wrappers.TransformObservation wrapper "
+            "(with the new observation space)"
+        )
+    if isinstance(space, spaces.Tuple):
+        return "make it a Dict with a name per component, in the environment or a wrapper"
+    return (
+        "turn it into one of those in the environment or in a "
+        "gymnasium.wrappers.TransformObservation wrapper (e.g. text as a Box of token ids), "
+        "or drop the key with gymnasium.wrappers.FilterObservation"
+    )
+
+
+def _branch_config(
+    path: Sequence[str], space: gym.Space, model_config: Mapping[str, Any]
+) -> ModelConfig:
+    if isinstance(space, spaces.Box) and len(space.shape) == 1:
+        mlp = _mlp_config(space.shape[0], model_config)
+        if space.dtype == np.float32:
+            return mlp
+        return ConvertedInputEncoderConfig(
+            input_dims=space.shape, conversion=ToFloat(), encoder=mlp
+        )
+    if isinstance(space, spaces.Box) and space.shape == ():
+        return ConvertedInputEncoderConfig(
+            input_dims=(), conversion=ToFloat(flatten=True), encoder=_mlp_config(1, model_config)
+        )
+    if isinstance(space, spaces.Box) and len(space.shape) == 3:
+        return _image_config(path, space, model_config)
+    # One-hot rather than an embedding: a Linear layer on a one-hot vector is an embedding
+    # table (one weight column per category) plus a bias, it reuses RLlib's MLP encoder, and
+    # MultiDiscrete is the same code with one block per component. An nn.Embedding would
+    # only save memory for thousands of categories, far more than an observation key holds.
+    if isinstance(space, spaces.Discrete | spaces.MultiDiscrete):
+        if isinstance(space, spaces.Discrete):
+            one_hot = OneHot(sizes=(int(space.n),), starts=(int(space.start),))
+        else:
+            one_hot = OneHot(
+                sizes=tuple(int(n) for n in space.nvec.ravel()),
+                starts=tuple(int(s) for s in np.asarray(space.start).ravel()),
+            )
+        return ConvertedInputEncoderConfig(
+            input_dims=space.shape,
+            conversion=one_hot,
+            encoder=_mlp_config(one_hot.width, model_config),
+        )
+    if isinstance(space, spaces.MultiBinary):
+        return ConvertedInputEncoderConfig(
+            input_dims=space.shape,
+            conversion=ToFloat(flatten=True),
+            encoder=_mlp_config(int(np.prod(space.shape)), model_config),
+        )
+    if isinstance(space, spaces.Dict):
+        if not space.spaces:
+            raise ValueError(f"{_key_name(path)} is an empty Dict; there is nothing to encode.")
+        # Its keys meet each other first, in the group's own trunk (as wide as a branch), so
+        # the group reaches the outer concatenation as one branch's worth of features.
+        hiddens = model_config.get("branch_hiddens") or [32]
+        return DictEncoderConfig(
+            branch_configs={
+                key: _branch_config((*path, key), subspace, model_config)
+                for key, subspace in space.spaces.items()
+            },
+            trunk_hidden_dims=tuple(hiddens),
+            trunk_activation=model_config.get("branch_activation", "relu"),
+        )
+    raise ValueError(
+        f"Observation key {path[-1]!r} ({_key_name(path)}) has the space {space}, which the "
+        f"dict encoder cannot encode. Supported sub-spaces: {SUPPORTED_SUBSPACES}. Fix: "
+        f"{_unsupported_fix(space)}; or train with the flattened baseline (flatten=True)."
+    )
+
+
 def branch_config(key: str, space: gym.Space, model_config: Mapping[str, Any]) -> ModelConfig:
-    """Returns the RLlib encoder config for one observation key, chosen from its space.
+    """Returns the encoder config for one observation key, chosen from its space.
 
     Notebook 03 has the learner write one by hand (Exercise 3.1), then shows this for every key.
+
+    ================================  ===================================================
+    sub-space                         branch
+    ================================  ===================================================
+    1-D ``Box``, float32              RLlib's ``MLPEncoderConfig``
+    1-D ``Box`` of another dtype,     :class:`ConvertedInputEncoderConfig`: a cast to
+    scalar ``Box``                    float32 (a scalar as 1 number), then the MLP
+    3-D ``Box`` (height, width,       RLlib's ``CNNEncoderConfig`` (filters from
+    channels), float32                ``conv_filters``, else :func:`default_conv_filters`)
+    3-D ``Box``, integer (uint8)      the CNN after mapping the Box's bounds onto [0, 1]
+    ``Discrete``, ``MultiDiscrete``   one-hot per component (:class:`OneHot`), then the MLP
+    ``MultiBinary``                   the bits as 0/1 floats, flattened, then the MLP
+    ``Dict``                          a :class:`DictEncoderConfig` of its keys, whose trunk
+                                      has the branch widths
+    ================================  ===================================================
 
     Args:
         key: The observation key, named in errors.
@@ -69,44 +388,21 @@ def branch_config(key: str, space: gym.Space, model_config: Mapping[str, Any]) -
             for images, ``conv_filters`` and ``conv_activation``.
 
     Returns:
-        An ``MLPEncoderConfig`` for a 1-D Box, a ``CNNEncoderConfig`` for a 3-D Box.
+        The branch's encoder config; its ``output_dims`` is the branch's feature size.
 
     Raises:
-        ValueError: If the space is neither, naming the key, the space and what is supported.
+        ValueError: For any other space (e.g. a 2-D Box, ``Tuple``, ``Text``, ``Graph``,
+            ``Sequence``) or a channels-first image, naming the key, the space, what is
+            supported and how to fix it.
 
     Example:
         >>> cfg = branch_config("cart", spaces.Box(-1, 1, (2,)), {"branch_hiddens": [16]})
         >>> cfg.input_dims, cfg.output_dims
         ((2,), (16,))
+        >>> branch_config("previous_action", spaces.Discrete(2), {}).conversion
+        OneHot(sizes=(2,), starts=(0,))
     """
-    if isinstance(space, spaces.Box) and len(space.shape) == 1:
-        hiddens = list(model_config.get("branch_hiddens") or [32])
-        activation = model_config.get("branch_activation", "relu")
-        return MLPEncoderConfig(
-            input_dims=space.shape,
-            hidden_layer_dims=hiddens[:-1],
-            hidden_layer_activation=activation,
-            output_layer_dim=hiddens[-1],
-            output_layer_activation=activation,
-        )
-    if isinstance(space, spaces.Box) and len(space.shape) == 3:
-        conv_filters = model_config.get("conv_filters")
-        if not conv_filters:
-            raise ValueError(
-                f"Observation key {key!r} is an image {space}, but model_config has no "
-                "'conv_filters'. Give one [out_channels, kernel, stride] triple per layer, "
-                "e.g. [[16, 4, 2], [32, 4, 2]]."
-            )
-        return CNNEncoderConfig(
-            input_dims=space.shape,
-            cnn_filter_specifiers=conv_filters,
-            cnn_activation=model_config.get("conv_activation", "relu"),
-        )
-    raise ValueError(
-        f"Observation key {key!r} has the space {space}, which the dict encoder cannot "
-        f"encode. Supported sub-spaces: {SUPPORTED_SUBSPACES}. Reshape or split that key in "
-        "your environment, or train with the flattened baseline (flatten=True)."
-    )
+    return _branch_config((key,), space, model_config)
 
 
 @dataclasses.dataclass
@@ -286,6 +582,21 @@ def flatten_observations_connector(
     return FlattenObservations()
 
 
+def _check_flattenable(space: gym.Space, path: tuple[str, ...] = ()) -> None:
+    """Refuses what RLlib's ``FlattenObservations`` reads wrongly: categories not from 0."""
+    if isinstance(space, spaces.Dict):
+        for key, subspace in space.spaces.items():
+            _check_flattenable(subspace, (*path, key))
+    elif isinstance(space, spaces.Discrete | spaces.MultiDiscrete) and np.any(space.start != 0):
+        raise ValueError(
+            f"{_key_name(path)} has the space {space}, whose values do not start at 0. RLlib's "
+            "FlattenObservations one-hot encodes categories from 0 and ignores the start (a "
+            "value of n or more fails an assertion, a negative one lands in the last slot). "
+            "Fix: shift the key to start at 0 in the environment, or use the dict model "
+            "(flatten=False), whose one-hot encoding reads the start."
+        )
+
+
 def configure_model(
     config: AlgorithmConfig,
     observation_space: spaces.Dict,
@@ -309,7 +620,9 @@ def configure_model(
         config: A ``DQNConfig`` (changed and returned).
         observation_space: The env's ``Dict`` observation space (sizes the flat MLP).
         flatten: ``False``: the per-key :class:`DictEncoder`. ``True``: RLlib's own way, the
-            ``FlattenObservations`` connector plus RLlib's default MLP encoder.
+            ``FlattenObservations`` connector plus RLlib's default MLP encoder (it one-hot
+            encodes ``Discrete`` and ``MultiDiscrete`` keys and flattens the others as they
+            are, an image's pixels unscaled).
         branch_hiddens: Layer widths of each key's branch MLP.
         trunk_hiddens: Layer widths of the shared trunk after the concatenation.
         head_hiddens: Hidden widths of DQN's Q (and value) heads; empty: one linear layer.
@@ -317,9 +630,14 @@ def configure_model(
 
     Returns:
         The same config, for chaining.
+
+    Raises:
+        ValueError: If a key is one the dict encoder cannot encode, or, for ``flatten=True``,
+            a category that does not start at 0.
     """
     shared = {"head_fcnet_hiddens": list(head_hiddens), "head_fcnet_activation": activation}
     if flatten:
+        _check_flattenable(observation_space)
         num_keys = len(observation_space.spaces)
         config.env_runners(env_to_module_connector=flatten_observations_connector)
         config.rl_module(
@@ -487,6 +805,11 @@ def layer_lines(module: nn.Module) -> tuple[str, ...]:
             lines[-1] += f", {ACTIVATION_NAMES[type(layer)]}"
         elif isinstance(layer, nn.Flatten):
             lines.append("Flatten")
+        elif isinstance(layer, OneHotLayer):
+            lines.append(f"one-hot {'+'.join(map(str, layer.spec.sizes))}")
+        elif isinstance(layer, ToFloatLayer):
+            low, high = layer.spec.value_range or (None, None)
+            lines.append(f"scale {low:g}..{high:g} to 0..1" if high is not None else "to float")
         elif (
             isinstance(layer, nn.Identity | nn.Dropout)
             or type(layer) in ACTIVATION_NAMES
@@ -498,10 +821,22 @@ def layer_lines(module: nn.Module) -> tuple[str, ...]:
     return tuple(lines)
 
 
-def _shape_text(shape: Sequence[int]) -> str:
-    if len(shape) == 1:
-        return f"{shape[0]} numbers"
-    return "×".join(str(d) for d in shape)
+def _space_text(space: gym.Space) -> str:
+    """What one observation key holds, e.g. ``"2 numbers"`` or ``"32×32×1 uint8"``."""
+    if isinstance(space, spaces.Discrete):
+        return f"one of {space.n}"
+    if isinstance(space, spaces.MultiDiscrete):
+        return f"{space.nvec.size} categories ({'+'.join(map(str, space.nvec.ravel()))})"
+    if isinstance(space, spaces.MultiBinary):
+        return f"{int(np.prod(space.shape))} bits"
+    if isinstance(space, spaces.Dict):
+        return f"dict of {', '.join(space.spaces)}"
+    shape = space.shape
+    if len(shape) <= 1:
+        count = int(np.prod(shape))
+        return f"{count} number" if count == 1 else f"{count} numbers"
+    dtype = "" if space.dtype == np.float32 else f" {space.dtype}"
+    return "×".join(str(d) for d in shape) + dtype
 
 
 def _stage(name: str, module: nn.Module, kind: str) -> Stage:
@@ -531,7 +866,7 @@ def describe_network(rl_module: DefaultDQNRLModule) -> NetworkDescription:
     if isinstance(encoder, DictEncoder):
         space = rl_module.observation_space  # a Dict: the encoder was built from it
         inputs = tuple(
-            Stage(f'obs["{key}"]', (_shape_text(space[key].shape),), 0, "input")
+            Stage(f'obs["{key}"]', (_space_text(space[key]),), 0, "input")
             for key in encoder.branches
         )
         branches = tuple(
@@ -540,8 +875,7 @@ def describe_network(rl_module: DefaultDQNRLModule) -> NetworkDescription:
         concat = Stage("concat", (f"{encoder.config.concat_dim} features",), 0, "concat")
         encoder_stage = _stage("trunk", encoder.trunk, "trunk")
     else:
-        shape = rl_module.observation_space.shape
-        inputs = (Stage("obs (flat)", (_shape_text(shape),), 0, "input"),)
+        inputs = (Stage("obs (flat)", (_space_text(rl_module.observation_space),), 0, "input"),)
         branches = ()
         concat = None
         encoder_stage = _stage("MLP encoder", encoder, "encoder")

@@ -5,8 +5,12 @@ out, build a one-step ``SingleAgentEpisode`` that the learner connector then tur
 a batch: about 0.15-0.3 ms per replayed transition, most of a DQN iteration on CartPole.
 :class:`DictReplayBuffer` stores transitions in flat arrays instead (a ring of ``capacity``
 slots, one array per observation key, each key's dtype kept: a uint8 image stays uint8) and
-returns a batch of arrays in the columns DQN's loss reads. :class:`~course_utils.dqn.CourseDQN`
-is the algorithm that uses it; notebook 04 compares the two paths.
+returns a batch of arrays in the columns DQN's loss reads. Each slot holds the observation
+and the next one, so a 32x32x1 uint8 camera costs 2 x 1,024 = 2,048 bytes per transition
+(as float32 it would be 8,192); :attr:`~DictReplayBuffer.bytes_per_transition` reports the
+total, e.g. 2,110 bytes with a 2-vector and a ``Discrete`` key beside that camera.
+:class:`~course_utils.dqn.CourseDQN` is the algorithm that uses it; notebook 04 compares the
+two paths.
 
 What a sampled row holds, for a transition ``t`` drawn at random (proportionally to its
 priority when prioritised)::

@@ -8,25 +8,47 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+import tree
 from gymnasium import spaces
+from multimodal import (
+    CAMERA_SHAPE,
+    MultiModalEnv,
+    multimodal_batch,
+    multimodal_config,
+    multimodal_module,
+)
 from ray.rllib.algorithms.dqn import DQNConfig
 from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.models.base import ENCODER_OUT
 from ray.rllib.core.models.configs import CNNEncoderConfig, MLPEncoderConfig
+from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
+from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
+from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
+from ray.rllib.utils.torch_utils import convert_to_torch_tensor
 
+from course_utils.dqn import _as_loss_columns
 from course_utils.envs import ENV_ID, dict_observation_space
 from course_utils.models import (
     DICT_ENCODER_KEYS,
+    SUPPORTED_SUBSPACES,
+    ConvertedInputEncoderConfig,
     DictDQNCatalog,
     DictEncoder,
+    DictEncoderConfig,
+    OneHot,
+    ToFloat,
     branch_config,
     build_module_from_config,
     configure_model,
+    count_params,
+    default_conv_filters,
+    describe_network,
     dict_encoder_config,
     flatten_observations_connector,
     rl_module_spaces,
 )
+from course_utils.replay import DictReplayBuffer
 from course_utils.training import DQNSettings, build_config, build_module
 
 
@@ -39,38 +61,142 @@ def test_branch_for_a_vector_is_an_mlp_sized_from_the_space():
     assert config.output_dims == (8,)
 
 
-def test_branch_for_an_image_is_a_cnn():
-    """A 3-D Box gets RLlib's CNN encoder with the given filters."""
-    image = spaces.Box(0, 255, (16, 16, 3), np.uint8)
-    config = branch_config("camera", image, {"conv_filters": [[8, 4, 2], [16, 4, 2]]})
+def test_branch_for_an_image_is_a_cnn_with_the_given_filters():
+    """A float32 3-D Box gets RLlib's CNN encoder as it is; a uint8 one the same CNN after a
+    conversion that maps the Box's bounds onto [0, 1]."""
+    filters = {"conv_filters": [[8, 4, 2], [16, 4, 2]]}
+    config = branch_config("camera", spaces.Box(0.0, 1.0, (16, 16, 3), np.float32), filters)
     assert isinstance(config, CNNEncoderConfig)
     assert config.input_dims == (16, 16, 3)
-
-
-def test_image_without_filters_says_what_to_add():
-    """An image key without conv_filters is refused with an example of what to give."""
-    with pytest.raises(ValueError, match=r"'camera'.*conv_filters"):
-        branch_config("camera", spaces.Box(0, 255, (16, 16, 3), np.uint8), {})
+    assert config.cnn_filter_specifiers == filters["conv_filters"]
+    config = branch_config("camera", spaces.Box(0, 255, (16, 16, 3), np.uint8), filters)
+    assert isinstance(config, ConvertedInputEncoderConfig)
+    assert config.conversion == ToFloat(value_range=(0.0, 255.0))
+    assert isinstance(config.encoder, CNNEncoderConfig)
+    assert config.encoder.cnn_filter_specifiers == filters["conv_filters"]
+    assert config.output_dims == (4 * 4 * 16,)
 
 
 @pytest.mark.parametrize(
-    "space",
+    ("side", "filters", "features"),
     [
-        spaces.Discrete(3),
-        spaces.Dict({"inner": spaces.Box(-1, 1, (2,))}),
-        spaces.Box(-1, 1, (2, 2)),
-        spaces.Tuple((spaces.Box(-1, 1, (2,)),)),
+        (32, [[16, 5, 2], [32, 3, 2], [32, 3, 2]], 4 * 4 * 32),
+        (48, [[16, 5, 2], [32, 3, 2], [32, 3, 2], [32, 3, 2]], 3 * 3 * 32),
+        (8, [[16, 5, 2]], 4 * 4 * 16),
     ],
-    ids=["discrete", "nested-dict", "2d-box", "tuple"],
 )
-def test_unsupported_subspace_names_key_space_and_what_is_supported(space):
-    """Each unsupported sub-space error names the key, the space and the supported ones."""
+def test_an_image_without_conv_filters_gets_small_default_filters(side, filters, features):
+    """Stride-2 layers until the image is at most 4 px a side: at most 512 features."""
+    image = spaces.Box(0, 255, (side, side, 1), np.uint8)
+    assert default_conv_filters(image.shape) == filters
+    config = branch_config("camera", image, {})
+    assert config.encoder.cnn_filter_specifiers == filters
+    assert config.output_dims == (features,)
+    branch = config.build()
+    out = branch({Columns.OBS: torch.randint(0, 256, (3, side, side, 1), dtype=torch.uint8)})
+    assert out[ENCODER_OUT].shape == (3, features)
+
+
+def test_a_uint8_image_is_scaled_to_unit_range_inside_the_branch():
+    """The branch on uint8 pixels equals its CNN on the pixels divided by 255."""
+    branch = branch_config("camera", spaces.Box(0, 255, (12, 12, 1), np.uint8), {}).build()
+    pixels = torch.randint(0, 256, (4, 12, 12, 1), dtype=torch.uint8)
+    scaled = pixels.float() / 255.0
+    assert scaled.max() <= 1.0
+    expected = branch.encoder({Columns.OBS: scaled})[ENCODER_OUT]
+    torch.testing.assert_close(branch({Columns.OBS: pixels})[ENCODER_OUT], expected)
+
+
+@pytest.mark.parametrize(
+    ("space", "batch", "features_in"),
+    [
+        (spaces.Discrete(3), torch.tensor([0, 2]), [[1, 0, 0], [0, 0, 1]]),
+        (spaces.Discrete(3, start=-1), torch.tensor([-1, 1]), [[1, 0, 0], [0, 0, 1]]),
+        (
+            spaces.MultiDiscrete([2, 3], start=[0, 1]),
+            torch.tensor([[1, 1], [0, 3]]),
+            [[0, 1, 1, 0, 0], [1, 0, 0, 0, 1]],
+        ),
+        (
+            spaces.MultiBinary(3),
+            torch.tensor([[1, 0, 1], [0, 0, 0]], dtype=torch.int8),
+            [[1, 0, 1], [0, 0, 0]],
+        ),
+        (spaces.Box(0.0, 1.0, (), np.float64), torch.tensor([0.25, 1.0]), [[0.25], [1.0]]),
+        (
+            spaces.Box(0, 9, (2,), np.int64),
+            torch.tensor([[3, 9], [0, 1]]),
+            [[3, 9], [0, 1]],
+        ),
+    ],
+    ids=["discrete", "discrete-start", "multi-discrete", "multi-binary", "scalar", "int-vector"],
+)
+def test_non_float_keys_are_converted_then_encoded_by_an_mlp(space, batch, features_in):
+    """Categories become one-hot blocks (from the space's start), bits and scalars floats."""
+    config = branch_config("key", space, {"branch_hiddens": [8]})
+    assert isinstance(config, ConvertedInputEncoderConfig)
+    assert isinstance(config.encoder, MLPEncoderConfig)
+    assert config.encoder.input_dims == (len(features_in[0]),)
+    assert config.output_dims == (8,)
+    branch = config.build()
+    converted = branch.convert(batch)
+    assert converted.dtype == torch.float32
+    torch.testing.assert_close(converted, torch.tensor(features_in, dtype=torch.float32))
+    assert branch({Columns.OBS: batch})[ENCODER_OUT].shape == (2, 8)
+
+
+def test_a_category_outside_its_space_is_no_category():
+    """The one-hot layer gives zeros (it cannot raise inside an exported graph); the
+    exported policy refuses such values before they get there."""
+    layer = OneHot(sizes=(2, 3), starts=(0, 1)).build()
+    out = layer(torch.tensor([[2, 1], [-1, 4]]))
+    torch.testing.assert_close(out, torch.tensor([[0, 0, 1, 0, 0], [0, 0, 0, 0, 0]]).float())
+
+
+def test_a_nested_dict_is_a_dict_encoder_of_its_own_as_wide_as_a_branch():
+    """Its keys get their own branches and meet in a trunk with the branch widths."""
+    nested = spaces.Dict({"speed": spaces.Box(-1, 1, (1,)), "mode": spaces.Discrete(3)})
+    config = branch_config("status", nested, {"branch_hiddens": [8]})
+    assert isinstance(config, DictEncoderConfig)
+    assert list(config.branch_configs) == ["mode", "speed"]
+    assert tuple(config.trunk_hidden_dims) == (8,)
+    assert config.output_dims == (8,)
+    out = config.build()({Columns.OBS: {"speed": torch.zeros(4, 1), "mode": torch.ones(4).long()}})
+    assert out[ENCODER_OUT].shape == (4, 8)
+
+
+@pytest.mark.parametrize(
+    ("space", "fix"),
+    [
+        (spaces.Box(-1, 1, (2, 2)), "channel axis"),
+        (spaces.Tuple((spaces.Box(-1, 1, (2,)),)), "make it a Dict"),
+        (spaces.Text(8), "FilterObservation"),
+        (spaces.Sequence(spaces.Discrete(2)), "TransformObservation"),
+        (spaces.Graph(spaces.Box(0, 1, (2,)), None), "FilterObservation"),
+    ],
+    ids=["2d-box", "tuple", "text", "sequence", "graph"],
+)
+def test_unsupported_subspace_names_key_space_what_is_supported_and_the_fix(space, fix):
+    """Each unsupported sub-space error names the key, the space, the supported ones and a fix."""
     with pytest.raises(ValueError) as error:
         branch_config("sensor", space, {})
     message = str(error.value)
     assert "'sensor'" in message
     assert str(space) in message
-    assert "1-D Box" in message and "3-D Box" in message
+    assert SUPPORTED_SUBSPACES in message
+    assert "1-D Box" in message and "3-D Box" in message and "Discrete" in message
+    assert "Fix:" in message and fix in message
+
+
+def test_an_unsupported_key_inside_a_nested_dict_is_named_by_its_path():
+    space = spaces.Dict({"status": spaces.Dict({"note": spaces.Text(4)})})
+    with pytest.raises(ValueError, match=r"'note' \(obs\['status'\]\['note'\]\)"):
+        dict_encoder_config(space, {})
+
+
+def test_a_channels_first_image_is_refused_with_the_axis_to_move():
+    with pytest.raises(ValueError, match=r"\(channels, height, width\).*\(32, 32, 3\)"):
+        branch_config("camera", spaces.Box(0, 255, (3, 32, 32), np.uint8), {})
 
 
 def test_non_dict_space_is_refused_with_the_alternative():
@@ -83,8 +209,8 @@ def test_non_dict_space_is_refused_with_the_alternative():
 
 def test_configure_model_fails_early_for_an_unfit_space():
     """An unsupported key fails when configuring, not later inside an env runner."""
-    bad = spaces.Dict({"cart": spaces.Box(-1, 1, (2,)), "mode": spaces.Discrete(3)})
-    with pytest.raises(ValueError, match="'mode'"):
+    bad = spaces.Dict({"cart": spaces.Box(-1, 1, (2,)), "note": spaces.Text(5)})
+    with pytest.raises(ValueError, match="'note'"):
         configure_model(build_config(DQNSettings()), bad)
 
 
@@ -264,3 +390,120 @@ def test_flattened_baseline_trains_on_flat_observations(ray_for_module):
         assert seen and all(isinstance(obs, torch.Tensor) and obs.shape[-1] == 4 for obs in seen)
     finally:
         algo.stop()
+
+
+# --- A multi-modal observation: every kind of sub-space at once -----------------------------
+
+BRANCH_DTYPES = {
+    "camera": torch.uint8,
+    "cell": torch.int64,
+    "lights": torch.int8,
+    "motion": torch.float32,
+    "previous_action": torch.int64,
+    "status": {"mode": torch.int64, "speed": torch.float32},
+}
+"""The dtype each key of multimodal_space() reaches the module in, on RLlib's new stack."""
+
+
+def test_the_default_cartpole_model_is_unchanged():
+    """The dict CartPole still gets plain MLP branches and 17,603 parameters (notebook 03)."""
+    config = dict_encoder_config(dict_observation_space(), {"branch_hiddens": [32]})
+    assert all(type(cfg) is MLPEncoderConfig for cfg in config.branch_configs.values())
+    assert count_params(build_module(DQNSettings())) == 17_603
+
+
+def test_an_env_runner_hands_the_module_each_key_in_its_own_dtype():
+    """RLlib's env runner (in this process, no Ray) batches a uint8 image as uint8, Discrete
+    and MultiDiscrete as int64, MultiBinary as int8, floats (a float64 scalar too) as
+    float32, nested dicts as nested dicts; the module acts on them."""
+    runner = SingleAgentEnvRunner(config=multimodal_config())
+    try:
+        seen = []
+        runner.module.encoder.register_forward_pre_hook(
+            lambda _module, args: seen.append(args[0][Columns.OBS])
+        )
+        episodes = runner.sample(num_timesteps=6, random_actions=False)
+    finally:
+        runner.stop()
+    assert sum(len(episode) for episode in episodes) >= 6
+    assert seen
+    for observations in seen:
+        assert tree.map_structure(lambda tensor: tensor.dtype, observations) == BRANCH_DTYPES
+        assert observations["camera"].shape[1:] == CAMERA_SHAPE
+        assert observations["previous_action"].dim() == 1  # (B,), no feature axis
+
+
+def test_a_multimodal_module_runs_on_dict_tensors_and_every_branch_gets_gradients():
+    """A loss on the Q-values reaches every parameter of every branch, nested ones included."""
+    module = multimodal_module()
+    inputs = convert_to_torch_tensor(multimodal_batch(32))
+    q_values = module.compute_q_values({Columns.OBS: inputs})["qf_preds"]
+    assert q_values.shape == (32, 2)
+    actions = module.forward_inference({Columns.OBS: inputs})[Columns.ACTIONS]
+    assert torch.equal(actions, q_values.argmax(dim=-1))
+    q_values.pow(2).mean().backward()
+    names = [name for name, _ in module.encoder.named_parameters()]
+    for branch in ("camera", "cell", "lights", "motion", "previous_action", "status.branches"):
+        assert any(name.startswith(f"branches.{branch}.") for name in names), branch
+    for name, parameter in module.encoder.named_parameters():
+        assert parameter.grad is not None and parameter.grad.abs().sum() > 0, name
+
+
+def test_a_td_update_on_replayed_uint8_images_trains_every_branch():
+    """Env runner episodes -> the course's replay buffer (uint8 kept) -> RLlib's DQN learner
+    (built in this process): every encoder parameter changes in one update."""
+    config = multimodal_config()
+    runner = SingleAgentEnvRunner(config=config)
+    try:
+        episodes = runner.sample(num_timesteps=40, random_actions=True)
+    finally:
+        runner.stop()
+    buffer = DictReplayBuffer(100, seed=0)
+    buffer.add_episodes(episodes)
+    columns = buffer.sample(16, n_step=3, gamma=0.99)
+    assert columns["obs"]["camera"].dtype == np.uint8
+    env = MultiModalEnv()
+    learner = config.build_learner(env=env)
+    env.close()
+    module = learner.module[DEFAULT_MODULE_ID]
+    before = {name: p.detach().clone() for name, p in module.encoder.named_parameters()}
+    seen = []
+    module.encoder.register_forward_pre_hook(
+        lambda _module, args: seen.append(args[0][Columns.OBS])
+    )
+    learner.update(
+        batch=MultiAgentBatch(
+            {DEFAULT_MODULE_ID: SampleBatch(_as_loss_columns(columns))}, env_steps=16
+        ),
+        timesteps={NUM_ENV_STEPS_SAMPLED_LIFETIME: 1_000},
+    )
+    assert seen and tree.map_structure(lambda t: t.dtype, seen[0]) == BRANCH_DTYPES
+    for name, parameter in module.encoder.named_parameters():
+        assert not torch.equal(parameter, before[name]), f"{name} was not updated"
+
+
+def test_a_multimodal_module_is_described_key_by_key():
+    description = describe_network(multimodal_module())
+    inputs = {stage.name: stage.layers[0] for stage in description.inputs}
+    assert inputs == {
+        'obs["camera"]': "16×16×1 uint8",
+        'obs["cell"]': "2 categories (3+4)",
+        'obs["lights"]': "3 bits",
+        'obs["motion"]': "2 numbers",
+        'obs["previous_action"]': "one of 2",
+        'obs["status"]': "dict of mode, speed",
+    }
+    branches = {stage.name: stage.layers for stage in description.branches}
+    assert branches["camera branch"][0] == "scale 0..255 to 0..1"
+    assert branches["camera branch"][1].startswith("Conv 5x5 /2 1→16")
+    assert branches["previous_action branch"][0] == "one-hot 2"
+    assert branches["cell branch"][0] == "one-hot 3+4"
+    assert branches["lights branch"][0] == "to float"
+    assert description.total_params == count_params(multimodal_module())
+
+
+def test_the_flattened_baseline_refuses_categories_that_do_not_start_at_zero():
+    """RLlib's FlattenObservations one-hot encodes from 0; the dict model reads the start."""
+    with pytest.raises(ValueError, match=r"obs\['cell'\].*MultiDiscrete.*do not start at 0"):
+        multimodal_config(flatten=True)
+    assert isinstance(multimodal_config(flatten=False), DQNConfig)

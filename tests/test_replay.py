@@ -300,3 +300,77 @@ def test_a_flat_observation_is_stored_as_one_array():
     batch = buffer.sample(50, n_step=2, gamma=1.0)
     assert batch["obs"].shape == (50, 4)
     np.testing.assert_array_equal(batch["new_obs"][:, 0], batch["obs"][:, 0] + batch["n_step"])
+
+
+def camera_observation(episode: int, t: int) -> dict[str, np.ndarray]:
+    """A 32x32 uint8 camera whose pixels are a pattern of (episode, t), and two other keys."""
+    pixels = np.random.default_rng([episode, t]).integers(0, 256, (32, 32, 1), dtype=np.uint8)
+    return {
+        "camera": pixels,
+        "motion": np.array([t, episode], np.float32),
+        "previous_action": np.int64(t % 2),
+    }
+
+
+def camera_chunk(episode: int, stop: int, *, terminated: bool) -> SingleAgentEpisode:
+    return SingleAgentEpisode(
+        id_=f"camera-{episode}",
+        observations=[camera_observation(episode, t) for t in range(stop + 1)],
+        actions=[t % 2 for t in range(stop)],
+        rewards=[1.0] * stop,
+        terminated=terminated,
+        len_lookback_buffer=0,
+    )
+
+
+def test_an_image_key_is_stored_as_uint8_at_one_byte_per_pixel():
+    """A 32x32x1 uint8 camera costs 1,024 bytes per observation, twice per transition (the
+    observation and the next one): 2,110 bytes per transition with a 2-vector, a Discrete
+    and the bookkeeping; stored as float32 the camera alone would take 8,192."""
+    buffer = DictReplayBuffer(capacity=64, seed=0)
+    buffer.add_episodes(
+        [camera_chunk(0, 20, terminated=True), camera_chunk(1, 30, terminated=False)]
+    )
+    stored = buffer.get_state()["obs"]
+    assert stored[("camera",)].dtype == np.uint8 and stored[("camera",)].shape == (64, 32, 32, 1)
+    # obs and new_obs: 1,024 camera + 8 motion + 8 previous action bytes each; an int64
+    # action, a float32 reward, two flags, two int64 bookkeeping numbers.
+    assert buffer.bytes_per_transition == 2 * (1024 + 8 + 8) + 8 + 4 + 1 + 1 + 8 + 8 == 2110
+    as_float = DictReplayBuffer(capacity=64, seed=0)
+    episode = camera_chunk(0, 20, terminated=True)
+    float_episode = SingleAgentEpisode(
+        observations=[
+            {**obs, "camera": obs["camera"].astype(np.float32)}
+            for obs in episode.get_observations()
+        ],
+        actions=list(episode.get_actions()),
+        rewards=list(episode.get_rewards()),
+        terminated=True,
+        len_lookback_buffer=0,
+    )
+    as_float.add_episodes([float_episode])
+    assert as_float.bytes_per_transition - buffer.bytes_per_transition == 2 * 3 * 1024
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_n_step_sampling_returns_the_uint8_images_unchanged(n):
+    """obs and new_obs (k steps later, k = n_step) are the stored pixels exactly, as uint8."""
+    buffer = DictReplayBuffer(capacity=100, seed=1)
+    buffer.add_episodes(
+        [camera_chunk(0, 20, terminated=True), camera_chunk(1, 30, terminated=False)]
+    )
+    batch = buffer.sample(200, n_step=n, gamma=0.9)
+    for name in ("obs", "new_obs"):
+        assert batch[name]["camera"].dtype == np.uint8
+        assert batch[name]["previous_action"].dtype == np.int64
+    for row in range(200):
+        t, episode = (int(v) for v in batch["obs"]["motion"][row])
+        k = int(batch["n_step"][row])
+        assert int(batch["new_obs"]["motion"][row, 0]) == t + k
+        np.testing.assert_array_equal(
+            batch["obs"]["camera"][row], camera_observation(episode, t)["camera"]
+        )
+        np.testing.assert_array_equal(
+            batch["new_obs"]["camera"][row], camera_observation(episode, t + k)["camera"]
+        )
+    assert (batch["n_step"] == n).any()
