@@ -17,9 +17,17 @@ Every ``DQNSettings`` field the benchmark does not fix itself is an option (``--
 them), for trying variants; the fixed ones are the seed (``--seeds``), the model and replay
 (the configuration), and the measure (``--max-steps``, 20 episodes, 475).
 
+Each record keeps the run's learning curve too (env steps, wall seconds, greedy and training
+return after every iteration), so notebook 05 draws curves over seeds from the committed
+``benchmarks/results.json`` without training them again. A file written with ``--json`` says
+when, how and where it was measured: each record names its session, and the file's
+``sessions`` hold each session's date, command, machine and code version. ``--merge`` replaces
+only the configuration and seed pairs run now and keeps the file's other records.
+
 Usage:
     python benchmarks/time_to_solve.py                       # all configs, seeds 0-4
     python benchmarks/time_to_solve.py --configs dict --seeds 0 --json out.json
+    python benchmarks/time_to_solve.py --configs dict flat --json benchmarks/results.json --merge
     python benchmarks/time_to_solve.py --configs dict --lr 3e-3 --n-step 3
 """
 
@@ -28,15 +36,25 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import datetime
 import json
+import math
+import os
+import platform
+import re
+import shlex
 import statistics
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import psutil
+import ray
+import torch
 from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.dqn import DQNConfig
 from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
@@ -56,6 +74,12 @@ from course_utils.training import (
 
 if TYPE_CHECKING:
     import pandas as pd
+
+RESULTS_FORMAT = "time-to-solve/v2"
+"""Tag of the ``--json`` file: ``{"format", "sessions", "records"}`` (v1 was a bare list)."""
+
+CURVE_COLUMNS = ("env_steps", "time_s", "eval_return_mean", "episode_return_mean")
+"""History columns a record keeps as its learning curve, one list per column."""
 
 SOLVED_RETURN = 475.0
 EVAL_EPISODES = 20
@@ -204,19 +228,148 @@ def run_once(name: str, settings: DQNSettings, *, cap_s: float) -> dict:
             )
             wall = time.perf_counter() - start  # The clock stops at the solving evaluation.
             result.algo.stop()
+    return run_record(name, result, wall_s=wall, cap_s=cap_s, peak_bytes=memory.peak_bytes)
+
+
+def run_record(
+    name: str, result: TrainingResult, *, wall_s: float, cap_s: float, peak_bytes: int
+) -> dict:
+    """The benchmark record of one finished run of configuration ``name``."""
     steps = result.env_steps
     loop_s = float(result.history["time_s"].iloc[-1])
     return {
         "config": name,
-        "seed": settings.seed,
-        "solved": bool(result.solved and wall <= cap_s),
-        "wall_s": round(wall, 1),
+        "seed": result.settings.seed,
+        "solved": bool(result.solved and wall_s <= cap_s),
+        "wall_s": round(wall_s, 1),
         "env_steps": steps,
-        "steps_per_s": round(steps / wall, 1),
+        "steps_per_s": round(steps / wall_s, 1),
         # Without Ray's start and the algorithm's build: the training loop's own pace.
         "loop_steps_per_s": round(steps / loop_s, 1),
-        "peak_rss_mb": round(memory.peak_bytes / 2**20),
+        "peak_rss_mb": round(peak_bytes / 2**20),
+        "curve": history_curve(result.history),
     }
+
+
+def history_curve(history: pd.DataFrame) -> dict[str, list[float | None]]:
+    """A run's learning curve as JSON: one list per :data:`CURVE_COLUMNS` entry, a row each.
+
+    ``time_s`` is the training loop's clock (from the algorithm's first iteration; Ray's start
+    is not in it). A value a row lacks (NaN: no evaluation in that iteration, no finished
+    training episode yet) is written as ``null``.
+    """
+    return {
+        column: [None if math.isnan(value) else round(float(value), 3) for value in history[column]]
+        for column in CURVE_COLUMNS
+    }
+
+
+def session_info(argv: Sequence[str], note: str | None = None) -> dict[str, Any]:
+    """When, how and where this benchmark runs: the date, the command, the machine, the code.
+
+    Args:
+        argv: The command-line arguments the benchmark was given.
+        note: Anything the person running it wants kept with the numbers, e.g. "other jobs
+            were running".
+    """
+    load_1m = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    return {
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "command": shlex.join(["python", "benchmarks/time_to_solve.py", *argv]),
+        "machine": {
+            "cpu": _cpu_model(),
+            "logical_cpus": os.cpu_count(),
+            "physical_cpus": psutil.cpu_count(logical=False),
+            "memory_gb": round(psutil.virtual_memory().total / 2**30, 1),
+            "platform": platform.platform(),
+            "load_average_1m_at_start": None if load_1m is None else round(load_1m, 2),
+        },
+        "versions": {
+            "python": platform.python_version(),
+            "ray": ray.__version__,
+            "torch": torch.__version__,
+        },
+        "code": _code_version(),
+        "note": note,
+    }
+
+
+def _cpu_model() -> str:
+    """The processor's model name (Linux: from /proc/cpuinfo), else what platform says."""
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        match = re.search(r"^model name\s*:\s*(.+)$", cpuinfo.read_text(), re.MULTILINE)
+        if match:
+            return match.group(1).strip()
+    return platform.processor() or "unknown"
+
+
+def _code_version() -> str | None:
+    """The git commit the benchmark ran (with ``+changes`` if the tree had edits), or None."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        changes = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return commit + ("+changes" if changes else "")
+
+
+def results_file(
+    records: list[dict], session: dict[str, Any], *, merge_into: dict | None = None
+) -> dict:
+    """The ``--json`` file's content: these records under one new session.
+
+    Args:
+        records: This invocation's records.
+        session: :func:`session_info` of this invocation.
+        merge_into: An earlier file's content: its records of other (configuration, seed)
+            pairs are kept, with their sessions; the ones run again are replaced.
+
+    Raises:
+        ValueError: If ``merge_into`` is not a file of this format.
+    """
+    session_id = session["date"]
+    kept: list[dict] = []
+    sessions: dict[str, dict] = {}
+    if merge_into is not None:
+        if merge_into.get("format") != RESULTS_FORMAT:
+            raise ValueError(
+                f"Cannot merge into a file of format {merge_into.get('format')!r}; expected "
+                f"{RESULTS_FORMAT!r}. Write a new file instead (drop --merge)."
+            )
+        rerun = {(r["config"], r["seed"]) for r in records}
+        kept = [r for r in merge_into["records"] if (r["config"], r["seed"]) not in rerun]
+        used = {r["session"] for r in kept}
+        sessions = {key: value for key, value in merge_into["sessions"].items() if key in used}
+    sessions[session_id] = session
+    return {
+        "format": RESULTS_FORMAT,
+        "sessions": sessions,
+        "records": kept + [{**r, "session": session_id} for r in records],
+    }
+
+
+def dump_results(content: dict) -> str:
+    """JSON text of a results file: indented, but each list of numbers on one line."""
+    text = json.dumps(content, indent=2)
+    return re.sub(
+        r"\[\s*((?:-?[\d.eE+-]+|null)(?:,\s*(?:-?[\d.eE+-]+|null))*)\s*\]",
+        lambda match: "[" + re.sub(r"\s+", " ", match.group(1)) + "]",
+        text,
+    )
 
 
 def _stop_at_cap(start: float, cap_s: float) -> None:
@@ -258,6 +411,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--cap-s", type=float, default=120.0, help="time cap per run")
     parser.add_argument("--max-steps", type=int, default=150_000, help="env-step cap per run")
     parser.add_argument("--json", type=Path, help="write the records to this file")
+    parser.add_argument(
+        "--merge",
+        action="store_true",
+        help="with --json: keep the file's records of configuration and seed pairs not run now",
+    )
+    parser.add_argument("--note", help="a remark stored with the session, e.g. the machine's load")
     add_settings_arguments(parser, exclude=FIXED_FIELDS)
     return parser
 
@@ -265,10 +424,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> None:
     """Runs the benchmark from the command line."""
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     unknown = sorted(set(args.configs) - set(CONFIGURATIONS))
     if unknown:
         parser.error(f"unknown config(s) {unknown}; choose from {list(CONFIGURATIONS)}")
+    if args.merge and not (args.json and args.json.is_file()):
+        parser.error("--merge needs --json FILE naming an existing results file")
+    session = session_info(argv, note=args.note)
     settings = dataclasses.replace(
         settings_from_args(args, parser),
         eval_episodes=EVAL_EPISODES,
@@ -279,12 +442,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     for name in args.configs:
         for seed in args.seeds:
             record = run_once(name, dataclasses.replace(settings, seed=seed), cap_s=args.cap_s)
-            print(json.dumps(record), flush=True)
+            print(json.dumps({k: v for k, v in record.items() if k != "curve"}), flush=True)
             records.append(record)
     print()
     print_table(records)
     if args.json:
-        args.json.write_text(json.dumps(records, indent=2) + "\n")
+        earlier = json.loads(args.json.read_text()) if args.merge else None
+        content = results_file(records, session, merge_into=earlier)
+        args.json.write_text(dump_results(content) + "\n")
 
 
 if __name__ == "__main__":

@@ -114,5 +114,102 @@ def test_command_line_runs_each_configuration_and_seed_with_the_measure(
         assert cap_s == 9.0 and settings.lr == 0.002
         assert (settings.max_env_steps, settings.eval_every_env_steps) == (3_000, 300)
         assert (settings.eval_episodes, settings.target_return) == (20, 475.0)
-    assert [record["seed"] for record in json.loads(out.read_text())] == [4, 5, 4, 5]
+    content = json.loads(out.read_text())
+    assert [record["seed"] for record in content["records"]] == [4, 5, 4, 5]
+    (session,) = content["sessions"].values()
+    assert session["command"].startswith("python benchmarks/time_to_solve.py --configs flat")
+    assert {record["session"] for record in content["records"]} == set(content["sessions"])
     assert "median_wall_s" in capsys.readouterr().out
+
+
+def test_a_record_keeps_the_run_learning_curve(ray_for_module):
+    """run_record turns a finished run into a record whose curve is its history, row by row
+    (NaN as null), next to the measure."""
+    result = time_to_solve.train_configuration("dict", dataclasses.replace(SHORT, seed=1))
+    result.algo.stop()
+    record = time_to_solve.run_record("dict", result, wall_s=12.0, cap_s=10.0, peak_bytes=2**30)
+    assert record["solved"] is False  # over the cap, whatever the evaluation said
+    assert (record["seed"], record["env_steps"], record["peak_rss_mb"]) == (
+        1,
+        result.env_steps,
+        1024,
+    )
+    curve = record["curve"]
+    assert list(curve) == list(time_to_solve.CURVE_COLUMNS)
+    assert curve["env_steps"] == result.history["env_steps"].tolist()
+    evaluations = result.history["eval_return_mean"]
+    assert curve["eval_return_mean"] == [
+        None if np.isnan(value) else round(value, 3) for value in evaluations
+    ]
+    assert json.loads(json.dumps(record)) == record
+
+
+def test_history_curve_writes_nan_as_null():
+    history = pd.DataFrame(
+        {
+            "env_steps": [500, 1000],
+            "time_s": [0.12345, 1.5],
+            "eval_return_mean": [np.nan, 20.0],
+            "episode_return_mean": [np.nan, np.nan],
+        }
+    )
+    assert time_to_solve.history_curve(history) == {
+        "env_steps": [500.0, 1000.0],
+        "time_s": [0.123, 1.5],
+        "eval_return_mean": [None, 20.0],
+        "episode_return_mean": [None, None],
+    }
+
+
+def record(config: str, seed: int, **extra) -> dict:
+    return {"config": config, "seed": seed, "wall_s": 1.0, **extra}
+
+
+def test_merge_replaces_the_runs_made_again_and_keeps_the_others():
+    old_session, new_session = {"date": "old"}, {"date": "new"}
+    earlier = time_to_solve.results_file(
+        [record("dict", 0), record("dict", 1), record("flat", 0)], old_session
+    )
+    merged = time_to_solve.results_file(
+        [record("dict", 1, wall_s=2.0)], new_session, merge_into=earlier
+    )
+    assert [(r["config"], r["seed"], r["session"]) for r in merged["records"]] == [
+        ("dict", 0, "old"),
+        ("flat", 0, "old"),
+        ("dict", 1, "new"),
+    ]
+    assert merged["sessions"] == {"old": old_session, "new": new_session}
+    replaced = time_to_solve.results_file(
+        [record("dict", 0), record("dict", 1), record("flat", 0)],
+        {"date": "newer"},
+        merge_into=merged,
+    )
+    assert list(replaced["sessions"]) == ["newer"]  # a session no record uses is dropped
+    with pytest.raises(ValueError, match="Cannot merge"):
+        time_to_solve.results_file([], new_session, merge_into={"format": "v1"})
+
+
+def test_results_text_keeps_number_lists_on_one_line_and_reads_back():
+    content = time_to_solve.results_file(
+        [record("dict", 0, curve={"env_steps": [1000, 2000], "eval_return_mean": [None, 9.5]})],
+        {"date": "d", "machine": {"logical_cpus": 2}},
+    )
+    text = time_to_solve.dump_results(content)
+    assert '"env_steps": [1000, 2000]' in text and '"eval_return_mean": [null, 9.5]' in text
+    assert json.loads(text) == content
+
+
+def test_merge_needs_an_existing_results_file(tmp_path):
+    with pytest.raises(SystemExit):
+        time_to_solve.main(["--merge", "--json", str(tmp_path / "missing.json")])
+
+
+def test_committed_results_name_their_sessions_and_hold_curves():
+    """benchmarks/results.json: every record names a stored session; the runs with curves end
+    where their record says."""
+    content = json.loads((SCRIPT.parent / "results.json").read_text())
+    assert content["format"] == time_to_solve.RESULTS_FORMAT
+    for run in content["records"]:
+        assert run["session"] in content["sessions"]
+        if "curve" in run:
+            assert run["curve"]["env_steps"][-1] == run["env_steps"]

@@ -1,0 +1,405 @@
+"""Honest numbers from evaluations and training runs: intervals, tests, areas under curves.
+
+Notebook 05 judges agents and configurations with these:
+
+- :func:`bootstrap_ci`: a percentile-bootstrap confidence interval of a statistic of one
+  sample (the returns of an agent's evaluation episodes, or one result per training seed);
+  :func:`bootstrap_ci_two` the same for a statistic of two samples (a ratio of medians).
+- :func:`permutation_test`: how often a difference as large as the one observed between two
+  groups of runs arises when the group labels mean nothing (exact for small groups);
+  :func:`rank_test` the same on ranks (the exact Mann-Whitney test), which only asks which
+  group's runs tend to come first.
+- :func:`area_under_curve`: a run's greedy return averaged over a budget of env steps, one
+  number for "how good, how early".
+- :func:`load_benchmark`: ``benchmarks/results.json`` (``benchmarks/time_to_solve.py``'s
+  records, with their learning curves and when and where they were measured) as tables.
+
+Nothing here imports Ray.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+BENCHMARK_RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results.json"
+"""The committed results of ``benchmarks/time_to_solve.py`` (``--json``)."""
+
+BENCHMARK_FORMAT = "time-to-solve/v2"
+"""The results file format :func:`load_benchmark` reads (the benchmark's ``RESULTS_FORMAT``)."""
+
+EXACT_PERMUTATION_LIMIT = 100_000
+"""Largest number of group splits :func:`permutation_test` enumerates; above it, it samples."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Interval:
+    """A point estimate with a confidence interval around it.
+
+    Attributes:
+        estimate: The statistic on the data itself.
+        low: Lower end of the interval.
+        high: Upper end of the interval.
+        confidence: The interval's nominal coverage, e.g. 0.95.
+    """
+
+    estimate: float
+    low: float
+    high: float
+    confidence: float
+
+    @property
+    def width(self) -> float:
+        """``high - low``."""
+        return self.high - self.low
+
+    def __str__(self) -> str:
+        return (
+            f"{_shown(self.estimate)} ({100 * self.confidence:g}% CI {_shown(self.low)} to "
+            f"{_shown(self.high)})"
+        )
+
+
+def _shown(value: float) -> str:
+    """A number as a table would show it: 20,535 and 418.3 (not 2.054e+04)."""
+    return f"{value:,.0f}" if abs(value) >= 1000 else f"{value:.4g}"
+
+
+def _sample(values: Any, name: str = "values") -> np.ndarray:
+    """``values`` as a 1-D float array of at least one finite number, else a clear error."""
+    array = np.asarray(values, dtype=float)
+    if array.ndim != 1 or array.size == 0:
+        raise ValueError(
+            f"{name} must be a non-empty 1-D sequence of numbers, got shape {array.shape}."
+        )
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} holds NaN or infinite numbers: {array.tolist()}.")
+    return array
+
+
+def _check_confidence(confidence: float, resamples: int) -> None:
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be between 0 and 1, e.g. 0.95, got {confidence!r}.")
+    if resamples < 100:
+        raise ValueError(f"resamples must be at least 100, got {resamples!r}.")
+
+
+def _percentile_interval(estimate: float, replicates: np.ndarray, confidence: float) -> Interval:
+    tail = 100 * (1 - confidence) / 2
+    low, high = np.percentile(replicates, [tail, 100 - tail])
+    return Interval(float(estimate), float(low), float(high), confidence)
+
+
+def bootstrap_ci(
+    values: Sequence[float] | np.ndarray,
+    *,
+    statistic: Callable[..., Any] = np.mean,
+    confidence: float = 0.95,
+    resamples: int = 10_000,
+    seed: int = 0,
+) -> Interval:
+    """Percentile-bootstrap confidence interval of ``statistic(values)``.
+
+    Draws ``resamples`` samples of ``len(values)`` values *with replacement* from ``values``,
+    computes the statistic on each, and returns the middle ``confidence`` share of those
+    replicates. The interval is about the population the values came from (more episodes from
+    the same start-state distribution; more training runs with other seeds), not about the
+    values themselves. With very few values (5 seeds, say) it is too narrow rather than too
+    wide: a resample never holds a value outside the ones observed.
+
+    Args:
+        values: One number per independent unit: an episode's return, a seed's result.
+        statistic: Reduces a 2-D array along ``axis=-1``, as ``np.mean`` and ``np.median`` do.
+        confidence: Nominal coverage, e.g. 0.95 for the 2.5th to 97.5th percentile.
+        resamples: Bootstrap replicates; 10,000 keeps the percentiles stable to a few %.
+        seed: Seed of the resampling, so the interval is reproducible.
+
+    Raises:
+        ValueError: If ``values`` is empty or not finite, or ``confidence`` is not in (0, 1).
+
+    Example:
+        >>> interval = bootstrap_ci([500.0, 500.0, 480.0, 500.0, 310.0])
+        >>> interval.estimate, interval.low <= interval.estimate <= interval.high
+        (458.0, True)
+    """
+    sample = _sample(values)
+    _check_confidence(confidence, resamples)
+    rng = np.random.default_rng(seed)
+    resampled = rng.choice(sample, size=(resamples, sample.size), replace=True)
+    replicates = np.asarray(statistic(resampled, axis=-1), dtype=float)
+    return _percentile_interval(float(statistic(sample)), replicates, confidence)
+
+
+def bootstrap_ci_two(
+    first: Sequence[float] | np.ndarray,
+    second: Sequence[float] | np.ndarray,
+    *,
+    statistic: Callable[[np.ndarray, np.ndarray], Any],
+    confidence: float = 0.95,
+    resamples: int = 10_000,
+    seed: int = 0,
+) -> Interval:
+    """Percentile-bootstrap interval of a statistic comparing two independent samples.
+
+    Each sample is resampled on its own (the two groups of runs share nothing but their seed
+    numbers), e.g. ``statistic=lambda a, b: np.median(a, axis=-1) / np.median(b, axis=-1)``
+    for the ratio of the medians.
+
+    Args:
+        first: The first group's values, one per run.
+        second: The second group's values, one per run.
+        statistic: Takes two arrays of shape ``(resamples, n)`` (or 1-D, for the estimate) and
+            reduces along the last axis.
+        confidence: Nominal coverage.
+        resamples: Bootstrap replicates.
+        seed: Seed of the resampling.
+
+    Raises:
+        ValueError: If a sample is empty or not finite, or ``confidence`` is not in (0, 1).
+    """
+    a, b = _sample(first, "first"), _sample(second, "second")
+    _check_confidence(confidence, resamples)
+    rng = np.random.default_rng(seed)
+    resampled_a = rng.choice(a, size=(resamples, a.size), replace=True)
+    resampled_b = rng.choice(b, size=(resamples, b.size), replace=True)
+    replicates = np.asarray(statistic(resampled_a, resampled_b), dtype=float)
+    return _percentile_interval(float(statistic(a, b)), replicates, confidence)
+
+
+@dataclasses.dataclass(frozen=True)
+class PermutationTest:
+    """The result of :func:`permutation_test`.
+
+    Attributes:
+        difference: ``statistic(first) - statistic(second)`` on the data.
+        p_value: Share of label reassignments whose difference is at least as large in size
+            (two-sided), the observed one included.
+        splits: How many reassignments were compared.
+        exact: Whether every reassignment was enumerated (else a random sample of them).
+    """
+
+    difference: float
+    p_value: float
+    splits: int
+    exact: bool
+
+
+def permutation_test(
+    first: Sequence[float] | np.ndarray,
+    second: Sequence[float] | np.ndarray,
+    *,
+    statistic: Callable[..., Any] = np.median,
+    samples: int = 20_000,
+    seed: int = 0,
+) -> PermutationTest:
+    """Two-sided permutation test of ``statistic(first) - statistic(second)``.
+
+    If the label ("dict" or "flat", say) made no difference, every way of splitting the pooled
+    values into groups of the same sizes would be as likely as the observed one. The p-value
+    is the share of splits whose difference is at least as extreme. With 5 and 5 runs there
+    are only 252 splits, all enumerated, so the smallest p-value possible is 2/252 (0.008).
+
+    Args:
+        first: The first group's values.
+        second: The second group's values.
+        statistic: Reduces a 2-D array along ``axis=-1`` (``np.median``, ``np.mean``).
+        samples: Random splits to draw when there are more than
+            :data:`EXACT_PERMUTATION_LIMIT`.
+        seed: Seed of the random splits (not used when exact).
+
+    Raises:
+        ValueError: If a group is empty or not finite.
+
+    Example:
+        >>> permutation_test([1, 2, 3], [4, 5, 6], statistic=np.mean).p_value  # 2 of 20 splits
+        0.1
+    """
+    a, b = _sample(first, "first"), _sample(second, "second")
+    pooled = np.concatenate([a, b])
+    observed = float(statistic(a) - statistic(b))
+    total = math.comb(pooled.size, a.size)
+    if total <= EXACT_PERMUTATION_LIMIT:
+        masks = np.zeros((total, pooled.size), dtype=bool)
+        for row, chosen in enumerate(itertools.combinations(range(pooled.size), a.size)):
+            masks[row, list(chosen)] = True
+        exact = True
+    else:
+        rng = np.random.default_rng(seed)
+        order = np.argsort(rng.random((samples, pooled.size)), axis=1)
+        masks = np.zeros((samples, pooled.size), dtype=bool)
+        np.put_along_axis(masks, order[:, : a.size], True, axis=1)
+        exact = False
+    group_a = pooled[np.nonzero(masks)[1]].reshape(len(masks), a.size)
+    group_b = pooled[np.nonzero(~masks)[1]].reshape(len(masks), b.size)
+    differences = np.asarray(statistic(group_a, axis=-1) - statistic(group_b, axis=-1))
+    # A tolerance, so a split that ties with the observed one counts despite rounding.
+    extreme = np.abs(differences) >= abs(observed) - 1e-9 * max(1.0, abs(observed))
+    return PermutationTest(observed, float(extreme.mean()), len(masks), exact)
+
+
+def rank_test(
+    first: Sequence[float] | np.ndarray, second: Sequence[float] | np.ndarray
+) -> PermutationTest:
+    """Two-sided exact rank test (Mann-Whitney): do one group's values tend to be smaller?
+
+    :func:`permutation_test` of the mean rank, the values replaced by their ranks in the
+    pooled sample (ties share their average rank). It ignores by how much the values differ,
+    so one extreme run cannot dominate it. Its ``difference`` is the first group's mean rank
+    minus the second's. With 5 and 5 runs, complete separation (every run of one group below
+    every run of the other) gives the smallest p-value possible, 2/252 (0.008).
+
+    Raises:
+        ValueError: If a group is empty or not finite.
+
+    Example:
+        >>> round(rank_test([1, 2, 3, 4, 5], [6, 7, 8, 9, 10]).p_value, 4)
+        0.0079
+    """
+    a, b = _sample(first, "first"), _sample(second, "second")
+    ranks = pd.Series(np.concatenate([a, b])).rank(method="average").to_numpy()
+    return permutation_test(ranks[: a.size], ranks[a.size :], statistic=np.mean)
+
+
+def area_under_curve(
+    history: pd.DataFrame,
+    *,
+    budget: float,
+    x: str = "env_steps",
+    y: str = "eval_return_mean",
+) -> float:
+    """A run's return averaged over the first ``budget`` units of ``x``: the normalised area.
+
+    The curve joins the run's evaluations (rows where ``y`` is a number) with straight lines.
+    Before the first evaluation it is held at the first one's value (the course trains nothing
+    before ``learning_starts``, so the first evaluation is the untrained network's return);
+    after the last one it is held at the last value: a run that stopped when it solved is
+    counted as staying solved until the budget, which is an assumption. Dividing the area by
+    ``budget`` gives a number in return units: 500 for a run solved from the start.
+
+    Args:
+        history: One run's history, e.g. ``train(...).history`` or a benchmark curve.
+        budget: Where the area ends, in units of ``x`` (e.g. 25,000 env steps).
+        x: Column of the horizontal axis.
+        y: Column of the returns; NaN rows (no evaluation) are skipped.
+
+    Raises:
+        ValueError: If ``budget`` is not positive, or the history has no row with numbers in
+            both columns.
+
+    Example:
+        >>> curve = pd.DataFrame({"env_steps": [1000, 2000], "eval_return_mean": [0.0, 500.0]})
+        >>> area_under_curve(curve, budget=4000)  # 0 to 1000 at 0, a ramp, then 500 to 4000
+        312.5
+    """
+    if not budget > 0:
+        raise ValueError(f"budget must be a positive number of {x}, got {budget!r}.")
+    missing = [column for column in (x, y) if column not in history.columns]
+    if missing:
+        raise ValueError(f"The history has no column(s) {missing}; it has {list(history.columns)}.")
+    points = history[[x, y]].apply(pd.to_numeric, errors="coerce").dropna().sort_values(x)
+    if points.empty:
+        raise ValueError(f"The history has no row with numbers in both {x!r} and {y!r}.")
+    xs = points[x].to_numpy(dtype=float)
+    ys = points[y].to_numpy(dtype=float)
+    inside = xs < budget
+    grid = np.concatenate([[0.0], xs[inside & (xs > 0)], [float(budget)]])
+    values = np.interp(grid, xs, ys)
+    return float(np.trapezoid(values, grid) / budget)
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchmarkResults:
+    """``benchmarks/results.json`` as tables.
+
+    Attributes:
+        records: One row per run: ``config``, ``seed``, ``solved``, ``wall_s`` (from before
+            ``ray.init`` to the solving evaluation), ``env_steps``, ``steps_per_s``, ...,
+            ``session`` (the key of the measuring session in :attr:`sessions`).
+        sessions: Session key -> when, how and where it was measured (``date``,
+            ``command``, ``machine``, ``versions``, ``code``, ``note``).
+        curves: ``(config, seed)`` -> that run's learning curve, one row per iteration
+            (``env_steps``, ``time_s`` of the training loop, ``eval_return_mean``,
+            ``episode_return_mean``); runs measured without curves are absent.
+    """
+
+    records: pd.DataFrame
+    sessions: dict[str, dict[str, Any]]
+    curves: dict[tuple[str, int], pd.DataFrame]
+
+    def runs(self, config: str) -> pd.DataFrame:
+        """The records of one configuration, by seed.
+
+        Raises:
+            KeyError: If the file has no run of ``config``, listing the ones it has.
+        """
+        rows = self.records[self.records["config"] == config]
+        if rows.empty:
+            raise KeyError(
+                f"No benchmark runs of {config!r}; the file has "
+                f"{sorted(self.records['config'].unique())}."
+            )
+        return rows.set_index("seed").sort_index()
+
+    def histories(self, config: str) -> list[pd.DataFrame]:
+        """The learning curves of one configuration's runs, in seed order (for plotting).
+
+        Raises:
+            KeyError: If a run of ``config`` was measured without its curve.
+        """
+        seeds = self.runs(config).index
+        lacking = [seed for seed in seeds if (config, seed) not in self.curves]
+        if lacking:
+            raise KeyError(
+                f"The runs of {config!r} with seeds {lacking} have no learning curve in the "
+                "file (measured before curves were recorded). Re-run them: python "
+                f"benchmarks/time_to_solve.py --configs {config} --json FILE --merge"
+            )
+        return [self.curves[(config, seed)] for seed in seeds]
+
+    def session_of(self, config: str) -> dict[str, Any]:
+        """When, how and where one configuration's runs were measured.
+
+        Raises:
+            ValueError: If its runs come from more than one session.
+        """
+        keys = sorted(self.runs(config)["session"].unique())
+        if len(keys) != 1:
+            raise ValueError(f"The runs of {config!r} come from several sessions: {keys}.")
+        return self.sessions[keys[0]]
+
+
+def load_benchmark(path: str | Path = BENCHMARK_RESULTS) -> BenchmarkResults:
+    """Reads a results file of ``benchmarks/time_to_solve.py --json``.
+
+    Raises:
+        FileNotFoundError: If there is no such file.
+        ValueError: If the file is not of :data:`BENCHMARK_FORMAT`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"No benchmark results at {path}. Make them with: python "
+            f"benchmarks/time_to_solve.py --json {path}"
+        )
+    content = json.loads(path.read_text(encoding="utf-8"))
+    if not isinstance(content, dict) or content.get("format") != BENCHMARK_FORMAT:
+        found = content.get("format") if isinstance(content, dict) else type(content).__name__
+        raise ValueError(
+            f"{path} is not a benchmark results file of format {BENCHMARK_FORMAT!r} (found "
+            f"{found!r}). Write it again with benchmarks/time_to_solve.py --json."
+        )
+    records = [{k: v for k, v in r.items() if k != "curve"} for r in content["records"]]
+    curves = {
+        (r["config"], r["seed"]): pd.DataFrame(r["curve"]).astype(float)
+        for r in content["records"]
+        if "curve" in r
+    }
+    return BenchmarkResults(pd.DataFrame(records), dict(content["sessions"]), curves)

@@ -1,0 +1,76 @@
+"""Acts with an exported ``policy.pt`` in a process that never imports Ray: the deploy path.
+
+What an application needs of a trained agent is this much: load the file with ``load_policy``
+(PyTorch only) and act; the policy checks each observation first. The script does exactly
+that, plays a few greedy episodes of the dict CartPole, times the policy per call for a batch
+of one observation and a batch of 256, shows the error a wrong observation gets (caught as
+``ObservationError``), and at the end confirms that Ray was never imported (exit status 1 if
+it was). Notebook 05 runs it in a subprocess.
+
+Usage:
+    python scripts/act_without_ray.py --policy runs/latest/policy.pt
+    python scripts/act_without_ray.py --policy runs/latest/policy.pt --episodes 20 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+
+from course_utils.deployment import example_batch, measure_latency
+from course_utils.evaluation import ObservationError, load_policy, run_greedy_episodes
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Runs the script; returns the exit status (1 if Ray got imported)."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--policy", type=Path, required=True, help="a policy.pt from train")
+    parser.add_argument("--episodes", type=int, default=5, help="greedy episodes to play")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 256])
+    parser.add_argument("--calls", type=int, default=300, help="timed calls per batch size")
+    parser.add_argument("--json", type=Path, help="also write the results to this file")
+    args = parser.parse_args(argv)
+
+    # One thread: for a network this small, PyTorch's thread pool costs more than it saves.
+    torch.set_num_threads(1)
+    policy = load_policy(args.policy)
+    evaluation = run_greedy_episodes(policy, episodes=args.episodes, seed=args.seed)
+    print(
+        f"{args.policy.name}: keys {policy.keys}; greedy return over {args.episodes} episodes: "
+        f"mean {evaluation.mean_return:.1f}"
+    )
+    latencies = [
+        measure_latency(policy, example_batch(policy.metadata["shapes"], size), calls=args.calls)
+        for size in args.batch_sizes
+    ]
+    for latency in latencies:
+        print(
+            f"batch {latency.batch_size:>4}: {latency.median_us:8.1f} µs per call (median of "
+            f"{latency.calls}), {latency.per_observation_us:7.2f} µs per observation"
+        )
+    wrong = {"cart": [0.0, 0.0, 0.0], "pole": [0.0, 0.0]}  # a third number under "cart"
+    try:
+        policy.act(wrong)
+    except ObservationError as error:
+        print(f"a wrong observation is refused: {error}")
+    ray_imported = "ray" in sys.modules
+    print(f"Ray imported: {'yes' if ray_imported else 'no'}")
+    if args.json:
+        results = {
+            "mean_return": evaluation.mean_return,
+            "latencies": [dataclasses.asdict(latency) for latency in latencies],
+            "ray_imported": ray_imported,
+        }
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+    return 1 if ray_imported else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
