@@ -24,11 +24,11 @@ dependencies:
       - ipykernel==7.4.0
       - ipython==9.19.1
       - ipywidgets==8.1.9
+      - psutil==7.2.2
       - pytest==9.2.0
       - nbval==0.11.0
       - ruff==0.17.7
       - nbformat==5.11.1
       - jupyter-client==8.10.0
       - packaging==26.4
-      - psutil==7.2.2
       - pyyaml==6.0.4

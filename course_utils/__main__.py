@@ -1,12 +1,17 @@
-"""The course's command line: ``python -m course_utils train|evaluate|doctor``.
+"""The course's command line: ``python -m course_utils train|tune|evaluate|doctor``.
 
 - ``train --out DIR``: trains with the course defaults and writes ``DIR/settings.json``,
   ``DIR/checkpoint/``, ``DIR/history.csv``, ``DIR/policy.pt``, ``DIR/learning_curve.png`` and
   ``DIR/agent.gif``; every ``DQNSettings`` field is an option (``--lr 3e-4``,
   ``--no-dueling``; see ``--help``). Ctrl-C or SIGTERM ends training after the current
-  iteration and still writes everything.
+  iteration and still writes everything. ``--address HOST:PORT`` (or ``RAY_ADDRESS``) trains
+  on that Ray cluster instead of a new local Ray.
 - ``train --resume DIR``: continues that run from its checkpoint (env-step counter and replay
   buffer included) with its settings; its ``history.csv`` goes on.
+- ``tune --out DIR``: notebook 06's Ray Tune sweep, a grid over one setting (``--setting lr
+  --values 5e-4 2.3e-3``) and seeds (``--seeds 0 1``) with the other settings as for
+  ``train``; writes Tune's experiment to ``DIR/sweep/`` and the table to
+  ``DIR/results.csv``, and evaluates the best trial's checkpoint.
 - ``evaluate --policy DIR/policy.pt``: plays greedy episodes with the exported policy, on torch
   alone (Ray is not imported).
 - ``doctor``: checks this machine for the course.
@@ -47,13 +52,25 @@ def positive_int(text: str) -> int:
     return value
 
 
+def add_address_argument(parser: argparse.ArgumentParser) -> None:
+    """``--address HOST:PORT``: the Ray cluster to run on (default: ``RAY_ADDRESS``, else a
+    new local Ray)."""
+    parser.add_argument(
+        "--address",
+        metavar="HOST:PORT",
+        help="a running Ray cluster's head, e.g. 127.0.0.1:6379 (default: $RAY_ADDRESS if set, "
+        "else a new local Ray with 2 CPUs)",
+    )
+
+
 def build_parser(*, train_settings: bool = True) -> argparse.ArgumentParser:
-    """The parser of the three sub-commands.
+    """The parser of the four sub-commands.
 
     Args:
-        train_settings: Give ``train`` its ``--fast`` and one option per ``DQNSettings`` field.
+        train_settings: Give ``train`` and ``tune`` their ``--fast`` and one option per
+            ``DQNSettings`` field (``tune`` all but ``seed``, which its ``--seeds`` sweeps).
             They come from ``course_utils.training``, which imports Ray, so :func:`main` adds
-            them only for the train command: ``evaluate`` must run without Ray.
+            them only for those commands: ``evaluate`` must run without Ray.
     """
     parser = argparse.ArgumentParser(
         prog="python -m course_utils", description=__doc__.split("\n")[0]
@@ -67,13 +84,49 @@ def build_parser(*, train_settings: bool = True) -> argparse.ArgumentParser:
         "--resume", type=Path, metavar="DIR", help="continue the run in DIR (an earlier --out)"
     )
     train.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_address_argument(train)
+
+    tune = commands.add_parser(
+        "tune",
+        help="a Ray Tune sweep: a grid over one setting and seeds",
+        # No abbreviations: --seed (a setting, not offered here) must not mean --seeds.
+        allow_abbrev=False,
+    )
+    tune.add_argument("--out", type=Path, required=True, help="output folder of the sweep")
+    tune.add_argument(
+        "--setting", default="lr", help="the DQNSettings field to sweep (default: lr)"
+    )
+    tune.add_argument(
+        "--values",
+        nargs="+",
+        metavar="V",
+        help="its values, 2-4 of them (default for lr: 5e-4 2.3e-3)",
+    )
+    tune.add_argument(
+        "--seeds",
+        nargs="+",
+        type=non_negative_int,
+        default=[0, 1],
+        metavar="SEED",
+        help="seeds to run every value with (default: 0 1)",
+    )
+    tune.add_argument(
+        "--max-concurrent-trials",
+        type=positive_int,
+        default=2,
+        metavar="N",
+        help="trials at a time, one CPU each (default: 2)",
+    )
+    tune.add_argument("--quiet", action="store_true", help="no Tune progress tables")
+    add_address_argument(tune)
     if train_settings:
         from course_utils.training import FAST_ENV_VAR, add_settings_arguments
 
-        train.add_argument(
-            "--fast", action="store_true", help=f"fast-mode budgets (as {FAST_ENV_VAR}=1)"
-        )
-        add_settings_arguments(train)
+        for command, exclude in ((train, ()), (tune, ("seed",))):
+            command.add_argument(
+                "--fast", action="store_true", help=f"fast-mode budgets (as {FAST_ENV_VAR}=1)"
+            )
+            add_settings_arguments(command, exclude=exclude)
 
     evaluate = commands.add_parser("evaluate", help="greedy episodes of an exported policy")
     evaluate.add_argument("--policy", type=Path, required=True, help="a policy.pt from train")
@@ -120,7 +173,7 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     else:
         settings = training.settings_from_args(args, parser)
         out = args.out
-    with ray_session():
+    with ray_session(address=args.address):
         if args.resume is not None:
             result = training.resume(out, progress=not args.quiet)
         else:
@@ -149,6 +202,80 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     return 0
 
 
+def sweep_values(
+    args: argparse.Namespace, parser: argparse.ArgumentParser
+) -> tuple[str, list[float | int]]:
+    """The swept setting and its values from ``tune``'s options, each of the field's type.
+
+    ``parser`` reports a setting that cannot be swept, values of the wrong type or number,
+    and a setting given both as an option and as ``--setting``, as usage errors.
+    """
+    from typing import get_type_hints
+
+    from course_utils.training import DQNSettings, setting_values
+    from course_utils.tuning import DEFAULT_SETTING, DEFAULT_VALUES, SWEEPABLE
+
+    setting = args.setting
+    if setting not in SWEEPABLE:
+        parser.error(f"--setting {setting}: cannot be swept; choose one of {sorted(SWEEPABLE)}")
+    if setting in setting_values(vars(args)):
+        parser.error(f"--{setting.replace('_', '-')} and --setting {setting}: give one of them")
+    if args.values is None:
+        if setting != DEFAULT_SETTING:
+            parser.error(f"--setting {setting} needs --values")
+        return setting, list(DEFAULT_VALUES)
+    convert = get_type_hints(DQNSettings)[setting]
+    try:
+        values = [convert(text) for text in args.values]
+    except ValueError:
+        parser.error(f"--values: {setting} takes {convert.__name__} values, got {args.values}")
+    if not 2 <= len(set(values)) == len(values) <= 4:
+        parser.error(f"--values: give 2-4 different values, got {args.values}")
+    return setting, values
+
+
+def command_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """Runs the sweep, writes its table, evaluates the best trial's checkpoint."""
+    from course_utils import training, tuning
+    from course_utils.evaluation import evaluate_module
+    from course_utils.ray_session import ray_session
+
+    if args.fast:
+        os.environ[training.FAST_ENV_VAR] = "1"
+    setting, values = sweep_values(args, parser)
+    try:
+        settings = tuning.sweep_settings(**training.setting_values(vars(args)))
+    except ValueError as error:
+        parser.error(str(error))
+    if len(set(args.seeds)) != len(args.seeds):
+        parser.error(f"--seeds: give different seeds, got {args.seeds}")
+    config = tuning.grid_config(settings, setting=setting, values=values, seeds=args.seeds)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    with ray_session(address=args.address):
+        grid = tuning.run_sweep(
+            config,
+            settings=settings,
+            storage_path=out,
+            max_concurrent_trials=args.max_concurrent_trials,
+            quiet=args.quiet,
+        )
+    table = tuning.results_table(grid, setting, target=settings.target_return)
+    table.to_csv(out / "results.csv", index=False)
+    print(table.to_string(index=False))
+    best = grid.get_best_result()
+    key = tuning.SWEEPABLE[setting]
+    print(
+        f"Best trial: {setting}={best.config[key]:g}, seed {best.config['seed']}, last greedy "
+        f"evaluation {best.metrics_dataframe[tuning.EVAL_RETURN].iloc[-1]:.1f}; "
+        f"checkpoint {Path(best.checkpoint.path).relative_to(out.resolve())}"
+    )
+    print(f"Wrote {out}/: {tuning.SWEEP_NAME}/ (Tune's experiment), results.csv")
+    module = tuning.load_trial_module(best)
+    print_evaluation(evaluate_module(module, episodes=FINAL_EVAL_EPISODES, seed=FINAL_EVAL_SEED))
+    return 0
+
+
 def command_evaluate(args: argparse.Namespace) -> int:
     """Greedy evaluation of an exported policy file, without Ray."""
     from course_utils.evaluation import load_policy, run_greedy_episodes
@@ -170,10 +297,11 @@ def command_doctor(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Runs the command line; user errors print one clear line and exit with status 2."""
     argv = sys.argv[1:] if argv is None else argv
-    parser = build_parser(train_settings=argv[:1] == ["train"])
+    parser = build_parser(train_settings=argv[:1] in (["train"], ["tune"]))
     args = parser.parse_args(argv)
     commands = {
         "train": functools.partial(command_train, parser=parser),
+        "tune": functools.partial(command_tune, parser=parser),
         "evaluate": command_evaluate,
         "doctor": command_doctor,
     }

@@ -67,15 +67,20 @@ def ray_session(
     It also silences the few notices RLlib prints on every run (:func:`quiet_rllib_notices`),
     so that notebook outputs show what matters.
 
-    Without an address, a local Ray starts with ``num_cpus`` cores, no dashboard, a bounded
-    object store and warnings-only logging. With ``address`` (or the ``RAY_ADDRESS``
-    environment variable) it connects to that cluster instead, and the cluster's own sizes
-    apply.
+    Without an address, a new local Ray starts with ``num_cpus`` cores, no dashboard, a
+    bounded object store and warnings-only logging; it is new even when a cluster started
+    with ``ray start`` runs on the machine (a plain ``ray.init()`` would join that one). With
+    ``address`` (or the ``RAY_ADDRESS`` environment variable) it connects to that cluster
+    instead, and the cluster's own sizes apply; leaving the block disconnects and leaves the
+    cluster running. Notebook 06 trains on a cluster this way.
 
     Args:
         num_cpus: Cores for a local Ray; ignored when connecting to a cluster.
         object_store_memory: Bytes of object store for a local Ray; ignored for a cluster.
-        address: A cluster address such as ``"ray://head:10001"`` or ``"auto"``.
+        address: A cluster's address, ``"host:port"`` of its head, e.g. ``"127.0.0.1:6379"``
+            (``"auto"``: the cluster ``ray start`` last started on this machine; ``"local"``:
+            a new local Ray, as without an address). ``ray://`` addresses need the Ray Client
+            (``ray[client]``), which the course does not install.
 
     Yields:
         ``ray.cluster_resources()`` of the session, e.g. ``{"CPU": 2.0, ...}``.
@@ -105,6 +110,8 @@ def ray_session(
         ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
     else:
         ray.init(
+            # "local", not None: None would join a cluster that `ray start` left running.
+            address="local",
             num_cpus=num_cpus,
             object_store_memory=object_store_memory,
             include_dashboard=False,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import re
 import subprocess
@@ -202,3 +203,87 @@ def test_doctor_reports_a_failing_check(monkeypatch, capsys):
     assert re.search(r"^Rendering\s+FAIL.*pygame is missing", output, re.MULTILINE)
     assert re.search(r"^Python\s+PASS", output, re.MULTILINE)
     assert "4/5 checks passed; failed: Rendering" in output
+
+
+# --- Clusters and sweeps (notebook 06) ------------------------------------------------------
+
+
+class Reached(Exception):
+    """Raised by the fake ray_session below: the command got as far as starting Ray."""
+
+
+@pytest.mark.parametrize("command", ["train", "tune"])
+def test_address_option_reaches_ray_session(command, monkeypatch, tmp_path):
+    """``--address HOST:PORT`` is what the command passes to ray_session (no address: None,
+    so ray_session falls back to RAY_ADDRESS or a new local Ray)."""
+    from course_utils import ray_session as module
+
+    addresses = []
+
+    @contextlib.contextmanager
+    def fake_session(*, address=None, **kwargs):
+        addresses.append(address)
+        raise Reached
+        yield
+
+    monkeypatch.setattr(module, "ray_session", fake_session)
+    for words, expected in ((["--address", "127.0.0.1:6380"], "127.0.0.1:6380"), ([], None)):
+        with pytest.raises(Reached):
+            main([command, "--out", str(tmp_path / command), "--fast", *words])
+        assert addresses.pop() == expected
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--setting", "trunk_hiddens", "--values", "8", "16"], "cannot be swept"),
+        (["--setting", "seed", "--values", "0", "1"], "cannot be swept"),
+        (["--setting", "n_step"], "--setting n_step needs --values"),
+        (["--setting", "n_step", "--values", "1", "x"], "n_step takes int values"),
+        (["--values", "1e-3"], "give 2-4 different values"),
+        (["--values", "1e-3", "1e-3"], "give 2-4 different values"),
+        (["--values", "1", "2", "3", "4", "5"], "give 2-4 different values"),
+        (["--lr", "1e-3"], "--lr and --setting lr: give one of them"),
+        (["--seed", "3"], "unrecognized arguments: --seed 3"),
+        (["--seeds", "0", "0"], "give different seeds"),
+        (["--seeds", "-1"], "must be >= 0"),
+        (["--max-concurrent-trials", "0"], "must be >= 1"),
+        (["--gamma", "0"], "DQNSettings.gamma must be in (0, 1]"),
+        ([], "--out"),
+    ],
+)
+def test_bad_tune_arguments_are_refused_by_the_parser(args, message, capsys, tmp_path):
+    """A setting that cannot be swept, values of the wrong type or number, a setting given
+    twice, repeated seeds and broken settings exit 2 with a usage line, before Ray starts."""
+    out = [] if args == [] else ["--out", str(tmp_path / "sweep")]
+    with pytest.raises(SystemExit) as exit_info:
+        main(["tune", *out, *args])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert err.startswith("usage: python -m course_utils")
+    assert not (tmp_path / "sweep").exists()
+
+
+def test_tune_values_take_the_fields_type(monkeypatch, tmp_path):
+    """``--values`` are parsed as the swept field's type and reach the sweep's grid."""
+    from course_utils import tuning
+
+    grids = []
+
+    def fake_grid_config(settings, *, setting, values, seeds):
+        grids.append((setting, values, seeds, settings.max_env_steps))
+        raise Reached
+
+    monkeypatch.setattr(tuning, "grid_config", fake_grid_config)
+    monkeypatch.setenv("COURSE_FAST", "0")
+    words = ["tune", "--out", str(tmp_path), "--setting", "n_step", "--values", "1", "3"]
+    with pytest.raises(Reached):
+        main([*words, "--seeds", "4", "5"])
+    with pytest.raises(Reached):
+        main(["tune", "--out", str(tmp_path), "--max-env-steps", "2000"])
+    assert grids == [
+        ("n_step", [1, 3], [4, 5], tuning.SWEEP_MAX_ENV_STEPS),
+        ("lr", list(tuning.DEFAULT_VALUES), [0, 1], 2_000),
+    ]
+    assert all(type(value) is int for value in grids[0][1])

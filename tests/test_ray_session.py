@@ -1,7 +1,7 @@
 """The Ray session helper: a small local Ray, or a cluster's, always shut down after the block.
 
-Each Ray start costs seconds, so the tests start as few as they can: two local sessions and one
-external cluster that two connections share.
+Each Ray start costs seconds, so the tests start as few as they can: three local sessions and
+one external cluster that three tests share.
 """
 
 from __future__ import annotations
@@ -9,8 +9,10 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 from collections.abc import Iterator
@@ -143,7 +145,7 @@ def test_local_session_has_asked_size_and_stops_cleanly(init_calls: InitCalls) -
     assert kwargs["include_dashboard"] is False
     assert kwargs["object_store_memory"] == DEFAULT_OBJECT_STORE_BYTES
     assert kwargs["logging_level"] == logging.WARNING
-    assert "address" not in kwargs
+    assert kwargs["address"] == "local", "a new Ray, never one that `ray start` left running"
     assert not init_calls.contexts[0].dashboard_url, "no dashboard should be served"
 
 
@@ -283,6 +285,28 @@ def test_address_argument_wins_over_ray_address(
         assert resources["CPU"] == 1.0
     assert not ray.is_initialized()
     _assert_cluster_alive(external_cluster)
+
+
+def test_session_starts_its_own_ray_when_ray_start_left_a_cluster(
+    monkeypatch: pytest.MonkeyPatch, external_cluster: ExternalCluster
+) -> None:
+    """``ray start`` writes its cluster's address into ``ray_current_cluster`` in Ray's temp
+    dir, where a plain ``ray.init()`` finds and joins it. With that file naming a running
+    cluster, a session without an address still starts a Ray of its own, of its own size."""
+    # A temp dir of this test's own (short: Ray's socket paths live below it), so no other
+    # Ray on the machine sees the file.
+    system_temp = Path(tempfile.mkdtemp(prefix="rs_"))
+    try:
+        (system_temp / "ray").mkdir()
+        (system_temp / "ray" / "ray_current_cluster").write_text(external_cluster.address)
+        monkeypatch.setenv("RAY_TMPDIR", str(system_temp))
+        with ray_session(num_cpus=2) as resources:
+            assert ray.get_runtime_context().gcs_address != external_cluster.address
+            assert resources["CPU"] == 2.0, "its own 2 CPUs, not the cluster's 1"
+        assert not ray.is_initialized()
+        _assert_cluster_alive(external_cluster)
+    finally:
+        shutil.rmtree(system_temp, ignore_errors=True)
 
 
 def test_rllib_notices_are_dropped_but_other_warnings_stay(caplog):

@@ -1,0 +1,328 @@
+"""Checkers of notebook 06 (scaling with Ray): a replay ratio, a head node, a Tune grid.
+
+- :func:`check_replay_ratio`: Exercise 6.1, the replay ratio RLlib's own DQN gets with
+  remote env runners.
+- :func:`check_head_command`: Exercise 6.2, the ``ray start --head`` command line.
+- :func:`check_sweep_config`: Exercise 6.3, the grid of a Ray Tune sweep.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ray import tune
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+from ray.rllib.algorithms.dqn.dqn import calculate_rr_weights
+from ray.scripts.scripts import start as ray_start_command
+
+from course_utils.checkers.base import ExerciseError, checked, describe, require
+from course_utils.cluster import head_command, ray_executable
+from course_utils.dqn import CourseDQN
+from course_utils.training import DQNSettings, build_config
+from course_utils.tuning import DEFAULT_SEEDS, DEFAULT_VALUES, grid_config, sweep_base_config
+
+# --- Exercise 6.1: the replay ratio of RLlib's DQN with remote env runners -----------------
+
+
+def sampled_per_training_step(settings: DQNSettings) -> int:
+    """Env steps one sampling round collects: every remote env runner, else the local one.
+
+    RLlib's ``synchronous_parallel_sample`` samples on the local env runner only when there
+    are no remote ones.
+    """
+    runners = max(settings.num_env_runners, 1)
+    return runners * settings.num_envs_per_env_runner * settings.rollout_fragment_length
+
+
+def stock_replay_ratio(settings: DQNSettings) -> float:
+    """Transitions RLlib's own DQN trains on per transition sampled, for these settings.
+
+    Its training step samples ``store_weight`` rounds and then runs ``train_weight`` updates
+    of ``train_batch_size``, the weights from RLlib's ``calculate_rr_weights``, which counts
+    ``num_env_runners + 1`` runners sampling.
+    """
+    store_weight, train_weight = calculate_rr_weights(build_config(settings))
+    trained = train_weight * settings.train_batch_size
+    return trained / (store_weight * sampled_per_training_step(settings))
+
+
+def check_replay_ratio(answer: Any, *, exercise: str, settings: DQNSettings) -> float:
+    """Exercise 6.1: the replay ratio RLlib's DQN really gets with ``settings``' env runners.
+
+    Args:
+        answer: The learner's number of transitions trained on per transition sampled, or
+            None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 6.1"``.
+        settings: The run's settings (RLlib's DQN, some remote env runners).
+
+    Returns:
+        The answer if right, else :func:`stock_replay_ratio`.
+    """
+    expected = stock_replay_ratio(settings)
+    intensity = settings.training_intensity
+    runners = settings.num_env_runners
+    store_weight, train_weight = calculate_rr_weights(build_config(settings))
+
+    def check(ratio: Any) -> str:
+        require(
+            isinstance(ratio, numbers.Real) and not isinstance(ratio, bool),
+            f"Expected a number (transitions trained on per transition sampled), got "
+            f"{describe(ratio)}.",
+        )
+        require(
+            not (math.isclose(ratio, intensity) and not math.isclose(expected, intensity)),
+            f"{ratio:g} is training_intensity, what CourseDQN gets: it counts the env steps "
+            "it actually sampled. RLlib's DQN turns training_intensity into whole updates per "
+            f"sampling round with calculate_rr_weights, which counts num_env_runners + 1 = "
+            f"{runners + 1} runners sampling. How many sample?",
+        )
+        require(
+            not (math.isclose(ratio, train_weight) and not math.isclose(expected, train_weight)),
+            f"{ratio:g} is the number of updates per training step; each trains on "
+            f"train_batch_size={settings.train_batch_size} transitions. Divide the transitions "
+            "trained on by the env steps sampled in the same step.",
+        )
+        inverse = intensity * runners / (runners + 1) if runners else intensity
+        require(
+            not (
+                math.isclose(ratio, inverse, rel_tol=1e-3) and not math.isclose(expected, inverse)
+            ),
+            f"{ratio:g} has the correction upside down: RLlib expects {runners + 1} runners "
+            f"to sample but only {max(runners, 1)} do, so it trains MORE per sampled "
+            "transition than asked, not less.",
+        )
+        require(
+            math.isclose(float(ratio), expected, rel_tol=1e-6),
+            f"{ratio:g} is not what RLlib's DQN trains. Hint: updates per step = "
+            "round(training_intensity / (train_batch_size / (rollout_fragment_length x "
+            "num_envs_per_env_runner x (num_env_runners + 1)))); sampled per step = "
+            "rollout_fragment_length x num_envs_per_env_runner x num_env_runners.",
+        )
+        sampled = store_weight * sampled_per_training_step(settings)
+        return (
+            f"with {runners} remote env runner(s), {train_weight} updates of "
+            f"{settings.train_batch_size} follow every {sampled} env steps sampled: "
+            f"{expected:g} trained per transition sampled, for a training_intensity of "
+            f"{intensity:g}."
+        )
+
+    return float(checked(exercise, answer, check, lambda: expected))
+
+
+# --- Exercise 6.2: the head node's command line ------------------------------------------------
+
+
+def check_head_command(
+    answer: Any,
+    *,
+    exercise: str,
+    port: int,
+    temp_dir: str | Path,
+    num_cpus: int,
+    object_store_memory: int,
+) -> list[str]:
+    """Exercise 6.2: ``ray start --head`` for a small head node the notebook can stop.
+
+    The options are read by Ray's own command-line parser (``ray.scripts.scripts.start``),
+    so every spelling Ray accepts is accepted (``--port=6380`` or ``--port 6380``).
+
+    Args:
+        answer: The learner's command as a list of words, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 6.2"``.
+        port: The port the head must listen on.
+        temp_dir: The head's temp dir.
+        num_cpus: CPUs the node must offer.
+        object_store_memory: Bytes of object store it must have.
+
+    Returns:
+        The answer (as a list of strings) if right, else :func:`course_utils.cluster.head_command`.
+    """
+
+    def reference() -> list[str]:
+        return head_command(
+            port=port, temp_dir=temp_dir, num_cpus=num_cpus, object_store_memory=object_store_memory
+        )
+
+    def check(command: Any) -> str:
+        require(
+            isinstance(command, list | tuple)
+            and len(command) >= 2
+            and all(isinstance(word, str | Path) for word in command),
+            f"Expected the command as a list of words, got {describe(command)}. Hint: "
+            "[str(ray_executable), 'start', '--head', ...].",
+        )
+        words = [str(word) for word in command]
+        require(
+            Path(words[0]) == ray_executable(),
+            f"The command starts with {words[0]!r}. Run the ray of this Python's environment, "
+            f"{ray_executable()} (ray_executable): a bare 'ray' runs the first one on PATH, "
+            "which may be another installation.",
+        )
+        require(words[1] == "start", f"The sub-command is {words[1]!r}; it is 'start'.")
+        try:
+            params = ray_start_command.make_context("start", words[2:]).params
+        except Exception as error:  # Ray's click parser refusing an option (a usage error)
+            message = error.format_message() if hasattr(error, "format_message") else error
+            raise ExerciseError(f"ray start refuses these options: {message}") from error
+        require(
+            params["head"],
+            "Without --head, ray start joins an existing cluster (it would want --address); "
+            "a new cluster starts with its head node.",
+        )
+        require(
+            params["port"] == port,
+            f"The head listens on port {params['port']}, expected port ({port}): the driver "
+            "connects to 127.0.0.1:port.",
+        )
+        require(
+            params["num_cpus"] == num_cpus,
+            f"--num-cpus is {params['num_cpus']}, expected {num_cpus}: without it Ray offers "
+            "every core it detects.",
+        )
+        memory = params["object_store_memory"]
+        require(
+            memory is not None,
+            "The object store has no size: Ray then takes 30% of the machine's memory. Hint: "
+            "--object-store-memory=<bytes>.",
+        )
+        require(
+            memory == object_store_memory,
+            f"--object-store-memory is {memory}, expected {object_store_memory} "
+            f"(object_store_bytes). The value is in bytes, not MiB.",
+        )
+        require(
+            params["include_dashboard"] is False,
+            "Turn the dashboard off (--include-dashboard=false): the course does not use it, "
+            "and it is one more server on the machine.",
+        )
+        require(
+            params["disable_usage_stats"],
+            "Add --disable-usage-stats: in a non-interactive terminal ray start otherwise "
+            "turns usage-statistics reporting on without asking.",
+        )
+        require(
+            params["temp_dir"] is not None and Path(params["temp_dir"]) == Path(temp_dir),
+            f"--temp-dir is {params['temp_dir']!r}, expected temp_dir ({temp_dir}): ray start "
+            "writes the new cluster's address into <temp dir>/ray_current_cluster, and with "
+            "the default /tmp/ray every later plain ray.init() on this machine would join "
+            "this cluster instead of starting its own.",
+        )
+        require(
+            params["block"],
+            "Add --block: without it ray start returns and leaves the cluster in the "
+            "background, where only `ray stop` ends it, and that stops every Ray on the "
+            "machine. With --block the process stays, and stopping it stops this cluster.",
+        )
+        return (
+            f"a head node on the given port with {num_cpus} CPUs, {memory // 1024**2} MiB of "
+            "object store, no dashboard or usage statistics, its own temp dir, in the "
+            "foreground."
+        )
+
+    return [str(word) for word in checked(exercise, answer, check, reference)]
+
+
+# --- Exercise 6.3: the grid of a Tune sweep ----------------------------------------------------
+
+
+def _grid_values(value: Any, name: str, example: str) -> list[Any]:
+    """The values of a ``tune.grid_search`` entry, or an :class:`ExerciseError` that says why
+    ``value`` is not one."""
+    if isinstance(value, dict) and set(value) == {"grid_search"}:
+        return list(value["grid_search"])
+    if isinstance(value, tune.search.sample.Domain):
+        raise ExerciseError(
+            f"{name} is a {type(value).__name__} search space (tune.choice, tune.uniform, ...): "
+            "Tune samples one value per trial at random. A grid tries every value: "
+            f"tune.grid_search({example})."
+        )
+    if isinstance(value, list | tuple):
+        hint = (
+            " To RLlib a list of (timestep, value) pairs for lr is a learning-rate schedule."
+            if name == "lr"
+            else ""
+        )
+        raise ExerciseError(
+            f"{name} is the plain list {value!r}, which Tune passes to every trial as it is."
+            f"{hint} Wrap the values: tune.grid_search({example})."
+        )
+    raise ExerciseError(
+        f"{name} is {describe(value)}: one value, so every trial gets the same. Hint: "
+        f"tune.grid_search({example})."
+    )
+
+
+def check_sweep_config(
+    answer: Any, *, exercise: str, settings: DQNSettings, seeds: Sequence[int] = DEFAULT_SEEDS
+) -> AlgorithmConfig:
+    """Exercise 6.3: the course's config with a grid over 2-4 learning rates and 2 seeds.
+
+    Everything else must be :func:`course_utils.tuning.sweep_base_config`'s (the course's
+    algorithm, its evaluation and its replay seeding).
+
+    Args:
+        answer: The learner's ``DQNConfig``, or None.
+        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 6.3"``.
+        settings: The sweep's settings.
+        seeds: The reference's seeds, used when falling back.
+
+    Returns:
+        The answer if right, else :func:`course_utils.tuning.grid_config` of the course's
+        learning rates and ``seeds``.
+    """
+    lr_example = "[5e-4, 2.3e-3]"
+
+    def check(config: Any) -> str:
+        require(
+            isinstance(config, AlgorithmConfig),
+            f"Expected an RLlib AlgorithmConfig (the base config with the grids), got "
+            f"{describe(config)}. Hint: base_config.copy().training(lr=...).debugging(seed=...).",
+        )
+        require(
+            config.algo_class is CourseDQN,
+            f"The config builds {getattr(config.algo_class, '__name__', config.algo_class)}, "
+            "not the course's CourseDQN: start from base_config instead of a new DQNConfig().",
+        )
+        rates = _grid_values(config.lr, "lr", lr_example)
+        require(
+            2 <= len(rates) <= 4,
+            f"The grid has {len(rates)} learning rate(s); take 2 to 4 (every one more costs "
+            "a trial per seed).",
+        )
+        require(
+            all(isinstance(r, numbers.Real) and not isinstance(r, bool) and r > 0 for r in rates),
+            f"The learning rates {rates} must be positive numbers.",
+        )
+        require(len(set(rates)) == len(rates), f"The learning rates {rates} repeat a value.")
+        seeds_given = _grid_values(config.seed, "seed", "[0, 1]")
+        require(
+            len(seeds_given) == 2,
+            f"The grid has {len(seeds_given)} seed(s); take 2: with one, a difference between "
+            "learning rates could be one lucky seed.",
+        )
+        require(
+            all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds_given)
+            and len(set(seeds_given)) == 2,
+            f"The seeds {seeds_given} must be two different integers >= 0.",
+        )
+        base = sweep_base_config(settings).to_dict()
+        given = config.to_dict()
+        changed = sorted(k for k in base if k not in ("lr", "seed") and given.get(k) != base[k])
+        require(
+            not changed,
+            f"Besides lr and seed the config changes {changed}. Start from base_config and "
+            "add only the two grids (copy it first: .training() changes a config in place).",
+        )
+        trials = len(rates) * len(seeds_given)
+        return f"{trials} trials: lr in {rates} x seeds {seeds_given}."
+
+    return checked(
+        exercise,
+        answer,
+        check,
+        lambda: grid_config(settings, setting="lr", values=DEFAULT_VALUES, seeds=seeds),
+    )

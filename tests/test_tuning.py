@@ -1,0 +1,131 @@
+"""The Tune sweep of notebook 06: its config, its seeding hook, and a real sweep on the command
+line that writes where it is asked to and nowhere else."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+import pytest
+from ray import tune
+
+from course_utils.dqn import CourseDQN
+from course_utils.training import FAST_BUDGET, DQNSettings, build_config
+from course_utils.tuning import (
+    EVAL_RETURN,
+    SWEEP_MAX_ENV_STEPS,
+    SWEEP_NAME,
+    SWEEPABLE,
+    grid_config,
+    seed_replay_on_init,
+    sweep_base_config,
+    sweep_settings,
+)
+
+SETTINGS = DQNSettings(max_env_steps=1_500, steps_per_iteration=500, eval_every_env_steps=1_000)
+
+
+def test_every_sweepable_setting_names_its_rllib_config_entry():
+    """Each SWEEPABLE field lands in the config entry the sweep's grid replaces."""
+    config = build_config(SETTINGS)
+    for field, entry in SWEEPABLE.items():
+        assert getattr(config, entry) == getattr(SETTINGS, field), field
+
+
+def test_base_config_evaluates_greedily_at_the_course_cadence_and_seeds_replay():
+    config = sweep_base_config(SETTINGS)
+    assert config.algo_class is CourseDQN
+    assert config.evaluation_interval == 2  # every 1,000 env steps, 500 per iteration
+    assert config.evaluation_duration == SETTINGS.eval_episodes
+    assert config.evaluation_duration_unit == "episodes"
+    assert config.evaluation_config["explore"] is False  # DQN's own default: greedy
+    assert config.callbacks_on_algorithm_init is seed_replay_on_init
+
+
+def test_grid_config_grids_the_setting_and_the_seeds():
+    config = grid_config(SETTINGS, setting="train_batch_size", values=[32, 64], seeds=[0, 1, 2])
+    assert config.train_batch_size_per_learner == tune.grid_search([32, 64])
+    assert config.seed == tune.grid_search([0, 1, 2])
+    assert config.lr == SETTINGS.lr
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"setting": "trunk_hiddens", "values": [(64,), (128,)]}, "Cannot sweep 'trunk_hiddens'"),
+        ({"values": []}, "needs values and seeds"),
+        ({"seeds": []}, "needs values and seeds"),
+    ],
+)
+def test_grid_config_refuses_what_it_cannot_sweep(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        grid_config(SETTINGS, **kwargs)
+
+
+def test_seed_replay_on_init_seeds_the_buffer_from_the_config():
+    algorithm = SimpleNamespace(
+        config=SimpleNamespace(seed=7), local_replay_buffer=SimpleNamespace(rng=None)
+    )
+    seed_replay_on_init(algorithm, metrics_logger=None)
+    expected = np.random.default_rng(7).bit_generator.state
+    assert algorithm.local_replay_buffer.rng.bit_generator.state == expected
+
+
+@pytest.mark.parametrize("fast", ["0", "1"])
+def test_sweep_settings_budget(monkeypatch, fast):
+    monkeypatch.setenv("COURSE_FAST", fast)
+    budget = FAST_BUDGET["max_env_steps"] if fast == "1" else SWEEP_MAX_ENV_STEPS
+    assert sweep_settings().max_env_steps == budget
+    assert sweep_settings(max_env_steps=2_000).max_env_steps == 2_000
+
+
+def tree(folder: Path) -> set[str]:
+    """Every path below ``folder``, relative to it (empty if it does not exist)."""
+    return (
+        {str(path.relative_to(folder)) for path in folder.rglob("*")} if folder.exists() else set()
+    )
+
+
+def test_fast_sweep_on_the_command_line_writes_only_where_asked(tmp_path):
+    """``tune --fast`` runs 2 learning rates x 2 seeds, writes Tune's experiment and the table
+    into --out, and nothing into HOME (no ~/ray_results) or the working directory."""
+    home, cwd, out = tmp_path / "home", tmp_path / "cwd", tmp_path / "out"
+    home.mkdir()
+    cwd.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    completed = subprocess.run(
+        [sys.executable, "-m", "course_utils", "tune", "--out", str(out), "--fast", "--quiet"],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env={**env, "HOME": str(home)},
+        timeout=900,
+    )
+    assert completed.returncode == 0, completed.stderr[-3000:]
+
+    table = pd.read_csv(out / "results.csv")
+    assert sorted(zip(table["lr"], table["seed"], strict=True)) == [
+        (5e-4, 0),
+        (5e-4, 1),
+        (2.3e-3, 0),
+        (2.3e-3, 1),
+    ]
+    assert (table["env_steps"].ge(FAST_BUDGET["max_env_steps"]) | table["solved"]).all()
+    trials = [path for path in (out / SWEEP_NAME).iterdir() if path.name.startswith("CourseDQN")]
+    assert len(trials) == 4
+    for trial in trials:
+        assert (trial / "progress.csv").is_file()
+        assert EVAL_RETURN in pd.read_csv(trial / "progress.csv").columns
+        assert any(trial.glob("checkpoint_*/learner_group/learner/rl_module/default_policy"))
+    assert "Best trial: lr=" in completed.stdout
+    assert "Greedy evaluation over 20 episodes" in completed.stdout
+
+    assert not (home / "ray_results").exists(), tree(home / "ray_results")
+    assert tree(home) <= {".ray", ".ray/auth_token"}, "only Ray's token may appear in HOME"
+    assert tree(cwd) == set(), "nothing may appear in the working directory"
+    assert set(os.listdir(out)) == {SWEEP_NAME, "results.csv"}
