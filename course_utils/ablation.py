@@ -25,13 +25,16 @@ import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pandas as pd
 
 from course_utils.analysis import bootstrap_ci
-from course_utils.envs import ENV_ID, POLE_ANGLE_THRESHOLD
-from course_utils.evaluation import GreedyPolicy, ObservationBatch, stack_observations
+from course_utils.envs import POLE_ANGLE_THRESHOLD
+from course_utils.evaluation import (
+    GreedyPolicy,
+    ObservationBatch,
+    run_greedy_episodes,
+)
 
 ObservationTransform = Callable[[ObservationBatch], ObservationBatch]
 """Maps a batch of dict observations to a changed copy (the input is left as it was)."""
@@ -80,11 +83,11 @@ def play(
     seed: int = 0,
     reset_options: Mapping[str, Any] | None = None,
 ) -> EpisodeOutcomes:
-    """Greedy episodes of the dict CartPole side by side, one batched policy call per step.
+    """Greedy episodes of the dict CartPole, with how each one ended.
 
-    Episode ``i`` starts from ``reset(seed=seed + i, options=reset_options)``: without
-    options, the start states of :func:`course_utils.evaluation.run_greedy_episodes` with
-    the same seed, so the returns are the same too.
+    :func:`course_utils.evaluation.run_greedy_episodes` plays them (episode ``i`` from
+    ``reset(seed=seed + i, options=reset_options)``); each ending is read from the episode's
+    last observation.
 
     Args:
         policy: The batched greedy policy.
@@ -96,30 +99,14 @@ def play(
     Raises:
         ValueError: If ``episodes`` is not a positive integer.
     """
-    if not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be a positive integer, got {episodes!r}.")
-    envs = [gym.make(ENV_ID) for _ in range(episodes)]
-    options = dict(reset_options) if reset_options is not None else None
-    observations = [env.reset(seed=seed + i, options=options)[0] for i, env in enumerate(envs)]
-    returns = np.zeros(episodes)
-    endings = [TIME_LIMIT] * episodes
-    active = list(range(episodes))
-    try:
-        while active:
-            actions = policy(stack_observations([observations[i] for i in active]))
-            still_active = []
-            for i, action in zip(active, actions, strict=True):
-                observations[i], reward, terminated, truncated, _ = envs[i].step(int(action))
-                returns[i] += reward
-                if terminated or truncated:
-                    endings[i] = _ending(observations[i], terminated)
-                else:
-                    still_active.append(i)
-            active = still_active
-    finally:
-        for env in envs:
-            env.close()
-    return EpisodeOutcomes(tuple(float(r) for r in returns), tuple(endings))
+    result = run_greedy_episodes(policy, episodes=episodes, seed=seed, reset_options=reset_options)
+    endings = tuple(
+        _ending(observation, terminated)
+        for observation, terminated in zip(
+            result.final_observations, result.terminated, strict=True
+        )
+    )
+    return EpisodeOutcomes(result.returns, endings)
 
 
 def _outcome_row(outcomes: EpisodeOutcomes) -> dict[str, Any]:

@@ -160,10 +160,16 @@ def _specs_from_metadata(metadata: dict[str, Any]) -> list[InputSpec]:
 
 @dataclasses.dataclass(frozen=True)
 class EvaluationResult:
-    """Returns of greedy evaluation episodes."""
+    """Returns of greedy evaluation episodes, and how each ended."""
 
     returns: tuple[float, ...]
     """One return per episode, in episode order."""
+
+    terminated: tuple[bool, ...] = ()
+    """Per episode, whether it ended by termination (True) or by the time limit (False)."""
+
+    final_observations: tuple[dict[str, Any], ...] = ()
+    """Per episode, its last observation (notebook 05 reads how the episode ended from it)."""
 
     @property
     def mean_return(self) -> float:
@@ -193,12 +199,26 @@ def stack_observations(observations: list[dict[str, Any]]) -> ObservationBatch:
 
 
 def run_greedy_episodes(
-    policy: GreedyPolicy, *, episodes: int = 20, seed: int = 0, env_id: str = ENV_ID
+    policy: GreedyPolicy,
+    *,
+    episodes: int = 20,
+    seed: int = 0,
+    env_id: str = ENV_ID,
+    reset_options: Mapping[str, Any] | None = None,
 ) -> EvaluationResult:
     """Plays ``episodes`` episodes side by side with one batched policy call per step.
 
-    Episode ``i`` starts from ``reset(seed=seed + i)``, so two policies evaluated with the same
-    seed face the same start states.
+    Episode ``i`` starts from ``reset(seed=seed + i, options=reset_options)``, so two
+    policies evaluated with the same seed face the same start states.
+
+    Args:
+        policy: The batched greedy policy: a batch of dict observations in, one action per
+            row out.
+        episodes: Number of episodes.
+        seed: Seed of the first episode's start state.
+        env_id: The Gymnasium id of the environment.
+        reset_options: Passed to every ``reset``, e.g. ``{"low": -0.2, "high": 0.2}`` for
+            CartPole start states drawn from [-0.2, 0.2] instead of [-0.05, 0.05].
 
     Raises:
         ValueError: If ``episodes`` is not a positive integer.
@@ -206,21 +226,30 @@ def run_greedy_episodes(
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}.")
     envs = [gym.make(env_id) for _ in range(episodes)]
-    observations = [env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]
-    returns = np.zeros(episodes)
-    active = list(range(episodes))
-    while active:
-        actions = policy(stack_observations([observations[i] for i in active]))
-        still_active = []
-        for i, action in zip(active, actions, strict=True):
-            observations[i], reward, terminated, truncated, _ = envs[i].step(int(action))
-            returns[i] += reward
-            if not (terminated or truncated):
-                still_active.append(i)
-        active = still_active
-    for env in envs:
-        env.close()
-    return EvaluationResult(returns=tuple(float(r) for r in returns))
+    options = dict(reset_options) if reset_options is not None else None
+    try:
+        observations = [env.reset(seed=seed + i, options=options)[0] for i, env in enumerate(envs)]
+        returns = np.zeros(episodes)
+        terminated_flags = [False] * episodes
+        active = list(range(episodes))
+        while active:
+            actions = policy(stack_observations([observations[i] for i in active]))
+            still_active = []
+            for i, action in zip(active, actions, strict=True):
+                observations[i], reward, terminated, truncated, _ = envs[i].step(int(action))
+                returns[i] += reward
+                terminated_flags[i] = bool(terminated)
+                if not (terminated or truncated):
+                    still_active.append(i)
+            active = still_active
+    finally:
+        for env in envs:
+            env.close()
+    return EvaluationResult(
+        returns=tuple(float(r) for r in returns),
+        terminated=tuple(terminated_flags),
+        final_observations=tuple(observations),
+    )
 
 
 def takes_flat_observations(rl_module: nn.Module) -> bool:
