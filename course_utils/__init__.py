@@ -1,6 +1,8 @@
 """The finished, tested code that the RLlib Dict-Obs Course teaches, one module per concept.
 
 - :mod:`course_utils.envs`: the dict CartPole and its registration (Gymnasium and RLlib).
+- :mod:`course_utils.camera_env`: notebook 07's multi-modal CartPole (a camera image, the
+  velocities, the previous action), built on the dict CartPole.
 - :mod:`course_utils.models`: the per-key dict encoder (a branch for every common sub-space),
   its DQN catalog, the flattened baseline.
 - :mod:`course_utils.replay`, :mod:`course_utils.dqn`: the NumPy replay buffer for dict

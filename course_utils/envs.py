@@ -212,14 +212,15 @@ class CartPoleWithDict(CartPoleEnv):
         """
         if config is not None and not isinstance(config, Mapping):
             raise TypeError(
-                f"CartPoleWithDict expects its env_config as a dict, got {type(config).__name__} "
-                f"({config!r}). Pass e.g. {{'render_mode': 'rgb_array'}} or nothing."
+                f"{type(self).__name__} expects its env_config as a dict, got "
+                f"{type(config).__name__} ({config!r}). Pass e.g. "
+                "{'render_mode': 'rgb_array'} or nothing."
             )
         settings = {**(config or {}), **kwargs}
         unknown = sorted(set(settings) - set(ALLOWED_CONFIG_KEYS))
         if unknown:
             raise ValueError(
-                f"Unknown env_config key(s) {unknown} for CartPoleWithDict. "
+                f"Unknown env_config key(s) {unknown} for {type(self).__name__}. "
                 f"Allowed keys: {list(ALLOWED_CONFIG_KEYS)}."
             )
         render_mode = settings.get("render_mode")
@@ -239,7 +240,7 @@ class CartPoleWithDict(CartPoleEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Starts an episode; see the class docstring for the starting state."""
         state, info = super().reset(seed=seed, options=options)
-        return to_dict_observation(state), info
+        return self.observation(state), info
 
     def step(
         self, action: int | np.integer
@@ -253,16 +254,25 @@ class CartPoleWithDict(CartPoleEnv):
         if not self.action_space.contains(action):
             raise ValueError(
                 f"Invalid action {action!r} ({type(action).__name__}). "
-                "CartPoleWithDict's action space is Discrete(2): use 0 (push left) "
+                f"{type(self).__name__}'s action space is Discrete(2): use 0 (push left) "
                 "or 1 (push right)."
             )
         if self.state is None:
             raise RuntimeError(
-                "CartPoleWithDict.step() was called before reset(). "
+                f"{type(self).__name__}.step() was called before reset(). "
                 "Call env.reset(seed=...) first to start an episode."
             )
         state, reward, terminated, truncated, info = super().step(action)
-        return to_dict_observation(state), reward, terminated, truncated, info
+        return self.observation(state), reward, terminated, truncated, info
+
+    def observation(self, state: np.ndarray) -> dict[str, Any]:
+        """The observation of CartPole's ``state``: :func:`to_dict_observation`.
+
+        The one method a subclass with another observation overrides (with its
+        ``observation_space``), as notebook 07's
+        :class:`~course_utils.camera_env.CartPoleWithCamera` does.
+        """
+        return to_dict_observation(state)
 
     def render(self) -> np.ndarray | None:
         """Draws the current state as CartPoleEnv does, on machines without a screen too.
