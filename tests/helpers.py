@@ -40,25 +40,39 @@ def balancing_batch_policy(observations: ObservationBatch) -> np.ndarray:
     return _pushes_right(observations).astype(int)
 
 
-def dqn_module(*, flatten: bool, seed: int = 0) -> RLModule:
-    """An untrained DQN module, dict or flattened, with random but seeded weights.
+FALLBACK = "The notebook goes on with the reference solution"
+"""What a checker prints when it falls back to the reference (the checker tests look for it)."""
 
-    The weights are redrawn with a large spread so that greedy actions vary across
-    observations: RLlib's initialisation alone can make one action win everywhere, which
-    would let an action comparison pass trivially. As in He initialisation (times 1.5), the
-    weights' spread shrinks with each layer's fan-in, so a wide layer does not saturate, and
-    the biases are zero, so no constant offset between the actions' Q-values wins.
+
+def printed(capsys) -> str:
+    """What the checker under test printed since the last call."""
+    return capsys.readouterr().out
+
+
+def spread_weights(module: RLModule, *, seed: int) -> RLModule:
+    """Redraws ``module``'s weights with a large, seeded spread and zeroes its biases.
+
+    RLlib's initialisation alone can make one action win everywhere, which would let an
+    action comparison pass trivially; with these weights greedy actions vary across
+    observations. As in He initialisation (times 1.5), each weight's spread shrinks with its
+    layer's fan-in (a weight's inputs: ``parameter[0].numel()``, for linear and conv layers
+    alike), so a wide layer does not saturate; zero biases leave no constant offset between
+    the actions' Q-values.
     """
-    module = build_module(DQNSettings(flatten=flatten))
     generator = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         for parameter in module.parameters():
             if parameter.dim() == 1:
                 parameter.zero_()
                 continue
-            scale = 1.5 * math.sqrt(2.0 / parameter.shape[1])
+            scale = 1.5 * math.sqrt(2.0 / parameter[0].numel())
             parameter.copy_(torch.randn(parameter.shape, generator=generator) * scale)
     return module
+
+
+def dqn_module(*, flatten: bool, seed: int = 0) -> RLModule:
+    """An untrained DQN module, dict or flattened, with :func:`spread_weights`' seeded weights."""
+    return spread_weights(build_module(DQNSettings(flatten=flatten)), seed=seed)
 
 
 def sampled_observations(count: int, seed: int = 0) -> dict[str, np.ndarray]:

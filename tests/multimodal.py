@@ -7,13 +7,12 @@ files build RLlib modules, env runners and learners for it without Ray.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 from gymnasium import spaces
+from helpers import spread_weights
 from ray.rllib.algorithms.dqn import DQNConfig
 from ray.rllib.core.rl_module.rl_module import RLModule
 
@@ -82,23 +81,15 @@ def multimodal_config(*, flatten: bool = False, shifted: bool = True) -> DQNConf
 
 
 def multimodal_module(*, flatten: bool = False, shifted: bool = True, seed: int = 0) -> RLModule:
-    """The DQN module RLlib builds for :class:`MultiModalEnv`, weights redrawn with a spread.
+    """The DQN module RLlib builds for :class:`MultiModalEnv`, with ``helpers.spread_weights``.
 
-    As ``helpers.dqn_module``: He-like weights times 1.5 and zero biases, so greedy actions
-    vary across observations and an action comparison cannot pass trivially.
+    Greedy actions then vary across observations, so an action comparison cannot pass
+    trivially.
     """
     env = MultiModalEnv({"shifted": shifted})
     module = build_module_from_config(multimodal_config(flatten=flatten, shifted=shifted), env)
     env.close()
-    generator = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for parameter in module.parameters():
-            if parameter.dim() == 1:
-                parameter.zero_()
-                continue
-            scale = 1.5 * math.sqrt(2.0 / parameter[0].numel())
-            parameter.copy_(torch.randn(parameter.shape, generator=generator) * scale)
-    return module
+    return spread_weights(module, seed=seed)
 
 
 def multimodal_batch(count: int, seed: int = 0, *, shifted: bool = True) -> dict[str, Any]:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import FALLBACK, printed
 
 from course_utils.ablation import zero_key
 from course_utils.analysis import area_under_curve
@@ -19,12 +20,6 @@ from course_utils.checkers.evaluation import (
     module_checkpoint_path,
     reference_bootstrap_ci,
 )
-
-FALLBACK = "The notebook goes on with the reference solution"
-
-
-def printed(capsys) -> str:
-    return capsys.readouterr().out
 
 
 def assert_hint(capsys, *parts: str) -> None:

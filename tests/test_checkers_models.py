@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 from gymnasium import spaces
+from helpers import FALLBACK, printed
 from ray.rllib.algorithms.dqn import DQNConfig
 from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
 from ray.rllib.algorithms.ppo import PPOConfig
@@ -28,11 +29,6 @@ from course_utils.models import DictDQNCatalog, configure_model, dict_encoder_co
 
 SPACE = dict_observation_space()
 ACTIONS = spaces.Discrete(2)
-FALLBACK = "The notebook goes on with the reference solution"
-
-
-def printed(capsys) -> str:
-    return capsys.readouterr().out
 
 
 # --- Exercise 3.1 ---------------------------------------------------------------------------

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
+from helpers import FALLBACK, printed
 from ray import tune
 from ray.rllib.algorithms.dqn import DQNConfig
 
@@ -28,11 +29,6 @@ SETTINGS = DQNSettings(
     train_batch_size=64,
     training_intensity=32.0,
 )
-FALLBACK = "The notebook goes on with the reference solution"
-
-
-def printed(capsys) -> str:
-    return capsys.readouterr().out
 
 
 # --- Exercise 6.1 ---------------------------------------------------------------------------

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import FALLBACK, printed
 from ray.rllib.algorithms.dqn import DQN, DQNConfig
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.utils.metrics import (
@@ -42,11 +43,6 @@ SETTINGS = DQNSettings(
     num_envs_per_env_runner=8,
     num_env_runners=0,
 )
-FALLBACK = "The notebook goes on with the reference solution"
-
-
-def printed(capsys) -> str:
-    return capsys.readouterr().out
 
 
 # --- Exercise 4.2 ---------------------------------------------------------------------------
