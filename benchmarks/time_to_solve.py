@@ -12,6 +12,8 @@ Configurations:
     flat               the course default with RLlib's flattened baseline
     rllib_tuned        RLlib's own tuned DQN CartPole hyperparameters (its tuned example
                        cartpole_dqn.py) on the dict env, flattened as RLlib teaches
+    ppo_dict           PPO with the same dict encoder (course_utils.ppo.PPOSettings, notebook
+                       08); the DQN options do not apply to it, the seed and the measure do
 
 Every ``DQNSettings`` field the benchmark does not fix itself is an option (``--help`` lists
 them), for trying variants; the fixed ones are the seed (``--seeds``), the model and replay
@@ -61,6 +63,7 @@ from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 
 from course_utils.envs import ENV_ID, register_with_rllib
 from course_utils.models import flatten_observations_connector
+from course_utils.ppo import PPOSettings, build_ppo_algo
 from course_utils.ray_session import ray_session
 from course_utils.training import (
     DQNSettings,
@@ -149,12 +152,32 @@ def build_rllib_tuned(settings: DQNSettings) -> Algorithm:
     return algo
 
 
+def ppo_settings(settings: DQNSettings) -> PPOSettings:
+    """The PPO run measured like a DQN run: PPO's defaults with the benchmark's env, seed and
+    measure (budget, evaluation cadence and episodes, target) taken from ``settings``."""
+    carried = (
+        "env_id",
+        "seed",
+        "max_env_steps",
+        "eval_every_env_steps",
+        "eval_episodes",
+        "target_return",
+        "torch_threads",
+    )
+    return PPOSettings(**{name: getattr(settings, name) for name in carried})
+
+
 @dataclasses.dataclass
 class Configuration:
-    """A benchmarked configuration: what it changes in the settings, how to build its algorithm."""
+    """A benchmarked configuration: what it changes in the settings, how to build its algorithm.
+
+    ``settings``, if given, turns the benchmark's ``DQNSettings`` (overrides applied) into
+    the settings the configuration trains with (:func:`ppo_settings` for PPO).
+    """
 
     overrides: dict[str, bool]
-    build: Callable[[DQNSettings], Algorithm]
+    build: Callable[[Any], Algorithm]
+    settings: Callable[[DQNSettings], Any] | None = None
 
 
 CONFIGURATIONS = {
@@ -166,6 +189,7 @@ CONFIGURATIONS = {
     "rllib_tuned": Configuration(
         overrides={"flatten": True, "course_replay": False}, build=build_rllib_tuned
     ),
+    "ppo_dict": Configuration(overrides={}, build=build_ppo_algo, settings=ppo_settings),
 }
 
 
@@ -180,6 +204,8 @@ def train_configuration(
     """
     configuration = CONFIGURATIONS[name]
     settings = dataclasses.replace(settings, **configuration.overrides)
+    if configuration.settings is not None:
+        settings = configuration.settings(settings)
     return train(
         settings, algo=configuration.build(settings), progress=False, on_iteration=on_iteration
     )

@@ -1,4 +1,4 @@
-"""The course's command line: ``python -m course_utils train|tune|evaluate|doctor``.
+"""The course's command line: ``python -m course_utils train|tune|evaluate|doctor|lab|test``.
 
 - ``train --out DIR``: trains with the course defaults and writes ``DIR/settings.json``,
   ``DIR/checkpoint/``, ``DIR/history.csv``, ``DIR/policy.pt``, ``DIR/learning_curve.png`` and
@@ -15,6 +15,9 @@
 - ``evaluate --policy DIR/policy.pt``: plays greedy episodes with the exported policy, on torch
   alone (Ray is not imported).
 - ``doctor``: checks this machine for the course.
+- ``lab`` and ``test``: what ``make lab`` and ``make test`` run, for a machine without
+  ``make`` (Windows): JupyterLab on the current folder, and ruff plus pytest in fast mode.
+  ``--dry-run`` prints the commands instead.
 """
 
 from __future__ import annotations
@@ -34,6 +37,9 @@ FINAL_EVAL_SEED = 0
 
 FINAL_EVAL_EPISODES = 20
 """Episodes of the final evaluation: CartPole-v1's "solved" is a mean over this many."""
+
+LAB_PORT = 8888
+"""JupyterLab's port, as the Makefile's ``LAB_PORT``."""
 
 
 def non_negative_int(text: str) -> int:
@@ -134,6 +140,14 @@ def build_parser(*, train_settings: bool = True) -> argparse.ArgumentParser:
     evaluate.add_argument("--seed", type=non_negative_int, default=FINAL_EVAL_SEED)
 
     commands.add_parser("doctor", help="check this machine for the course")
+
+    lab = commands.add_parser("lab", help="open the course in JupyterLab (as `make lab`)")
+    lab.add_argument("--port", type=positive_int, default=LAB_PORT, help="default: 8888")
+    test = commands.add_parser(
+        "test", help="ruff, then pytest in fast mode (as `make test`; run it in the course folder)"
+    )
+    for command in (lab, test):
+        command.add_argument("--dry-run", action="store_true", help="print the commands only")
     return parser
 
 
@@ -154,7 +168,6 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     import gymnasium as gym
 
     from course_utils import training
-    from course_utils.envs import ENV_ID, dict_observation_space
     from course_utils.evaluation import export_policy, load_policy, run_greedy_episodes
     from course_utils.plotting import plot_learning_curve
     from course_utils.ray_session import ray_session
@@ -180,18 +193,22 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
             result = training.train(settings, out_dir=out, progress=not args.quiet)
         settings = result.settings
         policy_path = export_policy(
-            result.algo.get_module(), out / "policy.pt", observation_space=dict_observation_space()
+            result.algo.get_module(),
+            out / "policy.pt",
+            observation_space=training.observation_space(settings.env_id),
         )
         result.algo.stop()
     plot_learning_curve(result.history, target=settings.target_return).savefig(
         out / "learning_curve.png", dpi=100
     )
     policy = load_policy(policy_path)
-    env = gym.make(ENV_ID, render_mode="rgb_array")
+    env = gym.make(settings.env_id, render_mode="rgb_array")
     episode = record_episode(env, policy.act, seed=FINAL_EVAL_SEED)
     env.close()
     save_gif(episode.frames, out / "agent.gif")
-    evaluation = run_greedy_episodes(policy, episodes=FINAL_EVAL_EPISODES, seed=FINAL_EVAL_SEED)
+    evaluation = run_greedy_episodes(
+        policy, episodes=FINAL_EVAL_EPISODES, seed=FINAL_EVAL_SEED, env_id=settings.env_id
+    )
     if args.quiet:  # Otherwise train() has printed this line under its progress bar.
         print(training.summary_line(result))
     print(
@@ -294,6 +311,72 @@ def command_doctor(args: argparse.Namespace) -> int:
     return 0 if all(result.passed for result in results) else 1
 
 
+def lab_command(port: int) -> list[str]:
+    """``make lab``'s command with this Python: JupyterLab on the current folder."""
+    command = [sys.executable, "-m", "jupyterlab", "--notebook-dir=.", f"--port={port}"]
+    command.append("--ServerApp.open_browser=False")
+    # As the Makefile: Jupyter refuses to run as root (containers, CI) unless told.
+    if getattr(os, "geteuid", lambda: None)() == 0:
+        command.append("--allow-root")
+    return command
+
+
+def suite_commands() -> list[list[str]]:
+    """``make test``'s commands with this Python (pytest gets ``COURSE_FAST=1``)."""
+    return [
+        [sys.executable, "-m", "ruff", "check", "."],
+        [sys.executable, "-m", "ruff", "format", "--check", "."],
+        [sys.executable, "-m", "pytest"],
+    ]
+
+
+def run_commands(commands: list[list[str]], *, dry_run: bool, env: dict | None = None) -> int:
+    """Runs the commands one after another, stopping at the first that fails.
+
+    While one runs, SIGTERM to this process becomes an exit, and leaving stops the command
+    (also on Ctrl-C), so that no JupyterLab is left behind.
+
+    Returns:
+        The exit status of the last command run (0 if all passed, or with ``dry_run``).
+    """
+    import shlex
+    import signal
+    import subprocess
+
+    for command in commands:
+        print("$", shlex.join(command), flush=True)
+        if dry_run:
+            continue
+        previous = signal.signal(signal.SIGTERM, lambda signum, _: sys.exit(128 + signum))
+        process = subprocess.Popen(command, env=env)
+        try:
+            status = process.wait()
+        finally:
+            if process.poll() is None:
+                process.terminate()
+                process.wait()
+            signal.signal(signal.SIGTERM, previous)
+        if status != 0:
+            return status
+    return 0
+
+
+def command_lab(args: argparse.Namespace) -> int:
+    """Starts JupyterLab as ``make lab`` does; returns when it stops (Ctrl-C)."""
+    try:
+        return run_commands([lab_command(args.port)], dry_run=args.dry_run)
+    except KeyboardInterrupt:  # Ctrl-C stops JupyterLab; no traceback for it.
+        return 0
+
+
+def command_test(args: argparse.Namespace) -> int:
+    """Runs ruff and pytest (fast mode) as ``make test`` does; non-zero if one fails."""
+    from course_utils.training import FAST_ENV_VAR
+
+    env = {**os.environ, FAST_ENV_VAR: "1"}
+    return run_commands(suite_commands(), dry_run=args.dry_run, env=env)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Runs the command line; user errors print one clear line and exit with status 2."""
     argv = sys.argv[1:] if argv is None else argv
@@ -304,6 +387,8 @@ def main(argv: list[str] | None = None) -> int:
         "tune": functools.partial(command_tune, parser=parser),
         "evaluate": command_evaluate,
         "doctor": command_doctor,
+        "lab": command_lab,
+        "test": command_test,
     }
     try:
         return commands[args.command](args)

@@ -4,6 +4,10 @@ Importing this module registers the Gymnasium id :data:`ENV_ID` (``CartPoleWithC
 in the importing process; :func:`register_with_rllib` registers the env creator
 :func:`make_env` with RLlib under the same name, as :mod:`course_utils.envs` does for the dict
 CartPole. :class:`CartPoleCamera` draws the image from CartPole's state.
+
+Notebook 07's ablation trains on the same env without its camera:
+:class:`CartPoleWithoutCamera`, Gymnasium id :data:`NO_CAMERA_ENV_ID`
+(``CartPoleWithoutCamera-v1``, made by :func:`make_no_camera_env`), registered alongside.
 """
 
 from __future__ import annotations
@@ -26,9 +30,13 @@ from course_utils.envs import (
 ENV_ID = "CartPoleWithCamera-v1"
 """Gymnasium id of the camera CartPole, with CartPole-v1's 500-step limit."""
 
+NO_CAMERA_ENV_ID = "CartPoleWithoutCamera-v1"
+"""Gymnasium id of :class:`CartPoleWithoutCamera`, the same env without its ``"camera"`` key
+(notebook 07's ablation), with the same 500-step limit."""
+
 CAMERA_SIZE = 32
 """Height and width of the camera image in pixels. 32 rather than 48: a 2-vector and a
-``Discrete`` key beside it cost 2,110 bytes per replayed transition instead of 4,670, and the
+``Discrete`` key beside it cost about 2.1 kB per replayed transition instead of 4.7 kB, and the
 course's default CNN for it has 3 layers instead of 4; a 1-degree tilt still changes the image
 (see :data:`SUPERSAMPLING`)."""
 
@@ -215,6 +223,19 @@ def camera_observation_space(size: int = CAMERA_SIZE) -> spaces.Dict:
 OBSERVATION_KEYS: tuple[str, ...] = tuple(camera_observation_space())
 """The observation's keys in the space's (sorted) order: camera, motion, previous_action."""
 
+
+def no_camera_observation_space() -> spaces.Dict:
+    """Returns the observation space of :class:`CartPoleWithoutCamera`: the camera's minus
+    ``"camera"``.
+
+    Example:
+        >>> list(no_camera_observation_space().keys())
+        ['motion', 'previous_action']
+    """
+    keys = camera_observation_space().spaces
+    return spaces.Dict({key: space for key, space in keys.items() if key != "camera"})
+
+
 SIGNAL_LABELS: dict[str, tuple[str, ...]] = {
     "motion": ("cart velocity [m/s]", "pole angular velocity [rad/s]"),
 }
@@ -376,15 +397,47 @@ class CartPoleWithCamera(CartPoleWithDict):
         return to_camera_observation(state, self.previous_action, self.camera)
 
 
+class CartPoleWithoutCamera(CartPoleWithCamera):
+    """:class:`CartPoleWithCamera` without its camera: the velocities and the previous action.
+
+    Notebook 07's ablation: the same episodes (physics, rewards, ends, ``previous_action``)
+    with the ``"camera"`` key left out, so the cart's position and the pole's angle are
+    observed nowhere. No image is drawn, so it steps about as fast as the dict CartPole.
+    Observation space: ``Dict({"motion": Box(2,), "previous_action": Discrete(2)})``
+    (:func:`no_camera_observation_space`); the registered id is :data:`NO_CAMERA_ENV_ID`;
+    the arguments are :class:`CartPoleWithCamera`'s.
+
+    Example:
+        >>> env = CartPoleWithoutCamera()
+        >>> sorted(env.reset(seed=0)[0])
+        ['motion', 'previous_action']
+    """
+
+    def __init__(self, config: Mapping[str, Any] | None = None, **kwargs: Any) -> None:
+        """Creates the environment; the arguments and their checks are CartPoleWithDict's."""
+        super().__init__(config, **kwargs)
+        self.observation_space = no_camera_observation_space()
+
+    def observation(self, state: np.ndarray) -> dict[str, Any]:
+        """The velocities and the previous action for CartPole's ``state`` (no image drawn)."""
+        state = np.asarray(state, dtype=np.float32)
+        return {"motion": state[[1, 3]], "previous_action": np.int64(self.previous_action)}
+
+
 def register_env() -> None:
-    """Registers :data:`ENV_ID` with Gymnasium; calling it again does nothing."""
-    if ENV_ID not in gym.registry:
-        gym.register(
-            id=ENV_ID,
-            entry_point="course_utils.camera_env:CartPoleWithCamera",
-            max_episode_steps=MAX_EPISODE_STEPS,
-            reward_threshold=475.0,
-        )
+    """Registers :data:`ENV_ID` and :data:`NO_CAMERA_ENV_ID` with Gymnasium; calling it again
+    does nothing."""
+    for env_id, env_class in (
+        (ENV_ID, CartPoleWithCamera),
+        (NO_CAMERA_ENV_ID, CartPoleWithoutCamera),
+    ):
+        if env_id not in gym.registry:
+            gym.register(
+                id=env_id,
+                entry_point=f"course_utils.camera_env:{env_class.__name__}",
+                max_episode_steps=MAX_EPISODE_STEPS,
+                reward_threshold=475.0,
+            )
 
 
 def make_env(config: Mapping[str, Any] | None = None) -> gym.Env:
@@ -397,15 +450,22 @@ def make_env(config: Mapping[str, Any] | None = None) -> gym.Env:
     return gym.make(ENV_ID, **dict(config or {}))
 
 
-def register_with_rllib() -> None:
-    """Registers :func:`make_env` with RLlib (Ray Tune's env registry) under :data:`ENV_ID`.
+def make_no_camera_env(config: Mapping[str, Any] | None = None) -> gym.Env:
+    """:func:`make_env` for :data:`NO_CAMERA_ENV_ID`, the ablation without the camera."""
+    return gym.make(NO_CAMERA_ENV_ID, **dict(config or {}))
 
-    ``config.environment(ENV_ID)`` then selects it, in every process of a Ray program.
-    Calling this again replaces the entry with the same one.
+
+def register_with_rllib() -> None:
+    """Registers :func:`make_env` under :data:`ENV_ID` and :func:`make_no_camera_env` under
+    :data:`NO_CAMERA_ENV_ID` with RLlib (Ray Tune's env registry).
+
+    ``config.environment(ENV_ID)`` then selects the camera env, in every process of a Ray
+    program. Calling this again replaces the entries with the same ones.
     """
     from ray.tune.registry import register_env as rllib_register_env
 
     rllib_register_env(ENV_ID, make_env)
+    rllib_register_env(NO_CAMERA_ENV_ID, make_no_camera_env)
 
 
 register_env()

@@ -1,9 +1,11 @@
-"""Greedy evaluation, and the trained Q-network as a plain PyTorch file that needs no Ray.
+"""Greedy evaluation, and the trained network as a plain PyTorch file that needs no Ray.
 
 Two kinds of policy run here, both as "a batch of dict observations in, actions out":
 
-- an RLlib ``RLModule`` straight from training (:func:`module_q_values`, :func:`evaluate_module`),
-  dict model or flattened baseline: the module's observation space says which;
+- an RLlib ``RLModule`` straight from training (:func:`module_action_scores`,
+  :func:`evaluate_module`), dict model or flattened baseline (the module's observation space
+  says which), DQN (greedy: the action of the largest Q-value) or PPO (greedy: the action
+  of the largest ``action_dist_inputs``, the logits of its categorical distribution);
 - an exported policy file (:func:`export_policy`), loaded with torch alone by
   :func:`load_policy`: the form to ship into an application. It takes each key in the dtype
   RLlib hands the module (a uint8 image as uint8, a ``Discrete`` as int64, floats as
@@ -272,8 +274,29 @@ def takes_flat_observations(rl_module: nn.Module) -> bool:
     return not isinstance(space, gym.spaces.Dict)
 
 
-class QNetwork(nn.Module):
-    """An RLlib DQN module's Q-value path as a plain ``nn.Module``: dict in, Q-values out.
+def has_q_values(rl_module: nn.Module) -> bool:
+    """Whether an RLlib module is a Q-network (DQN's, with ``compute_q_values``).
+
+    Otherwise it is a policy module such as PPO's, whose ``forward_inference`` returns
+    ``action_dist_inputs``: for a ``Discrete`` action space, the logits of a categorical
+    distribution, whose largest entry is the most probable action.
+    """
+    return callable(getattr(rl_module, "compute_q_values", None))
+
+
+SCORES_Q_VALUES = "q_values"
+"""What a DQN module's exported network returns (the metadata's ``scores``)."""
+
+SCORES_ACTION_DIST_INPUTS = "action_dist_inputs"
+"""What a PPO (policy) module's exported network returns: RLlib's ``Columns.ACTION_DIST_INPUTS``."""
+
+
+class GreedyNetwork(nn.Module):
+    """An RLlib module's action scores as a plain ``nn.Module``: dict in, one score per action.
+
+    The scores are DQN's Q-values (``compute_q_values``) or, for a policy module such as
+    PPO's, its ``action_dist_inputs`` from ``forward_inference``; the greedy action is their
+    argmax either way.
 
     For the flattened baseline it also does what RLlib's ``FlattenObservations`` connector
     does outside the module: the keys in sorted order (at every level of a nested dict),
@@ -285,6 +308,7 @@ class QNetwork(nn.Module):
         super().__init__()
         self.rl_module = rl_module
         self.flatten = takes_flat_observations(rl_module)
+        self.scores = SCORES_Q_VALUES if has_q_values(rl_module) else SCORES_ACTION_DIST_INPUTS
         self.leaves: list[tuple[str, ...]] = []
         self.flatteners = nn.ModuleList()
         if self.flatten:
@@ -302,7 +326,7 @@ class QNetwork(nn.Module):
                 self.flatteners.append(layer)
 
     def forward(self, observations: dict[str, Any]) -> torch.Tensor:
-        """Returns Q-values of shape ``(batch, num_actions)``."""
+        """Returns the action scores, shape ``(batch, num_actions)``."""
         inputs: Any = observations
         if self.flatten:
             parts = []
@@ -312,17 +336,20 @@ class QNetwork(nn.Module):
                     value = value[key]
                 parts.append(layer(value))
             inputs = torch.cat(parts, dim=-1)
-        # RLlib's Columns.OBS and QF_PREDS, spelled out: this module must import without Ray.
-        return self.rl_module.compute_q_values({"obs": inputs})["qf_preds"]
+        # RLlib's Columns.OBS, QF_PREDS and ACTION_DIST_INPUTS, spelled out: this module
+        # must import without Ray.
+        if self.scores == SCORES_Q_VALUES:
+            return self.rl_module.compute_q_values({"obs": inputs})["qf_preds"]
+        return self.rl_module.forward_inference({"obs": inputs})[SCORES_ACTION_DIST_INPUTS]
 
 
-def module_q_values(
+def module_inputs(
     rl_module: nn.Module,
     observations: ObservationBatch,
     *,
     observation_space: gym.spaces.Dict | None = None,
-) -> np.ndarray:
-    """Q-values of an RLlib DQN module for a batch, its inputs converted as RLlib converts them.
+) -> dict[str, Any]:
+    """A batch of dict observations as an RLlib module's input batch, converted as RLlib does.
 
     A dict module gets the batch through RLlib's own NumPy-to-torch conversion (what its
     ``NumpyToTensor`` connector piece calls): floats as float32, integers (a uint8 image, a
@@ -330,16 +357,16 @@ def module_q_values(
     RLlib's ``FlattenObservations`` connector calls.
 
     Args:
-        rl_module: An RLlib DQN module (``algo.get_module()``).
+        rl_module: An RLlib module (``algo.get_module()``), DQN's or PPO's.
         observations: A batch of dict observations.
         observation_space: The env's ``Dict`` space; needed only for a flattened module whose
             dict has ``Discrete`` or ``MultiDiscrete`` keys, which the connector one-hot
             encodes (without it they would be read as plain numbers).
 
     Returns:
-        A numpy array of shape ``(batch, num_actions)``.
+        ``{Columns.OBS: tensors}``, the batch ``compute_q_values`` and ``forward_inference``
+        take.
     """
-    from ray.rllib.algorithms.dqn.default_dqn_rl_module import QF_PREDS
     from ray.rllib.core.columns import Columns
     from ray.rllib.utils.numpy import flatten_inputs_to_1d_tensor
     from ray.rllib.utils.spaces.space_utils import get_base_struct_from_space
@@ -355,35 +382,93 @@ def module_q_values(
         # Arrays first: RLlib's conversion would walk a list as a structure of numbers.
         arrays = {path: np.asarray(value) for path, value in flatten_paths(observations).items()}
         inputs = unflatten_paths(arrays)
+    return {Columns.OBS: convert_to_torch_tensor(inputs)}
+
+
+def module_q_values(
+    rl_module: nn.Module,
+    observations: ObservationBatch,
+    *,
+    observation_space: gym.spaces.Dict | None = None,
+) -> np.ndarray:
+    """Q-values of an RLlib DQN module for a batch, its inputs converted as RLlib converts them.
+
+    Args:
+        rl_module: An RLlib DQN module (``algo.get_module()``).
+        observations: A batch of dict observations.
+        observation_space: As for :func:`module_inputs`.
+
+    Returns:
+        A numpy array of shape ``(batch, num_actions)``.
+    """
+    from ray.rllib.algorithms.dqn.default_dqn_rl_module import QF_PREDS
+
+    batch = module_inputs(rl_module, observations, observation_space=observation_space)
     with torch.no_grad():
-        batch = {Columns.OBS: convert_to_torch_tensor(inputs)}
         return rl_module.compute_q_values(batch)[QF_PREDS].numpy()
 
 
+def module_action_scores(
+    rl_module: nn.Module,
+    observations: ObservationBatch,
+    *,
+    observation_space: gym.spaces.Dict | None = None,
+) -> np.ndarray:
+    """The scores an RLlib module's greedy action maximises, one row per observation.
+
+    DQN's Q-values (:func:`module_q_values`); for a policy module such as PPO's (notebook
+    08), the ``Columns.ACTION_DIST_INPUTS`` of ``forward_inference``, the logits of its
+    categorical action distribution.
+
+    Args:
+        rl_module: An RLlib DQN or PPO module (``algo.get_module()``).
+        observations: A batch of dict observations.
+        observation_space: As for :func:`module_inputs`.
+
+    Returns:
+        A numpy array of shape ``(batch, num_actions)``.
+    """
+    from ray.rllib.core.columns import Columns
+
+    if has_q_values(rl_module):
+        return module_q_values(rl_module, observations, observation_space=observation_space)
+    batch = module_inputs(rl_module, observations, observation_space=observation_space)
+    with torch.no_grad():
+        return rl_module.forward_inference(batch)[Columns.ACTION_DIST_INPUTS].numpy()
+
+
 def module_policy(rl_module: nn.Module) -> GreedyPolicy:
-    """The greedy policy of an RLlib DQN module: argmax of its Q-values."""
-    return lambda observations: module_q_values(rl_module, observations).argmax(axis=-1)
+    """The greedy policy of an RLlib module: argmax of its Q-values (DQN) or of its
+    ``action_dist_inputs`` (PPO), :func:`module_action_scores`."""
+    return lambda observations: module_action_scores(rl_module, observations).argmax(axis=-1)
 
 
-def evaluate_module(rl_module: nn.Module, *, episodes: int = 20, seed: int = 0) -> EvaluationResult:
-    """Greedy evaluation of an RLlib DQN module (e.g. ``algo.get_module()``)."""
+def evaluate_module(
+    rl_module: nn.Module, *, episodes: int = 20, seed: int = 0, env_id: str = ENV_ID
+) -> EvaluationResult:
+    """Greedy evaluation of an RLlib DQN or PPO module (``algo.get_module()``) on ``env_id``."""
     was_training = rl_module.training
     rl_module.eval()
     try:
-        return run_greedy_episodes(module_policy(rl_module), episodes=episodes, seed=seed)
+        return run_greedy_episodes(
+            module_policy(rl_module), episodes=episodes, seed=seed, env_id=env_id
+        )
     finally:
         rl_module.train(was_training)
 
 
 def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: gym.Space) -> Path:
-    """Writes the module's greedy Q-network as a ``torch.export`` file; needs no Ray to load.
+    """Writes the module's greedy network as a ``torch.export`` file; needs no Ray to load.
 
-    The program takes each key in the dtype RLlib hands the module (:func:`network_dtype`:
-    a uint8 image as uint8, a ``Discrete`` value as int64, floats as float32), so the
-    conversions inside the network (an image's scaling, a one-hot) run on the same values.
+    For a DQN module the network returns Q-values; for a PPO module (notebook 08) its
+    ``action_dist_inputs`` (the metadata's ``scores`` says which); the loaded policy acts by
+    their argmax either way. The program takes each key in the dtype RLlib hands the module
+    (:func:`network_dtype`: a uint8 image as uint8, a ``Discrete`` value as int64, floats as
+    float32), so the conversions inside the network (an image's scaling, a one-hot) run on
+    the same values.
 
     Args:
-        rl_module: The trained RLlib DQN module (``algo.get_module()``).
+        rl_module: The trained RLlib DQN or PPO module (``algo.get_module()``).
         path: Output file, conventionally ``policy.pt``.
         observation_space: The env's ``Dict`` observation space (keys, shapes, dtypes).
 
@@ -398,7 +483,9 @@ def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: 
             f"export_policy needs the env's Dict observation space, got {observation_space}."
         )
     specs = input_specs(observation_space)
-    network = QNetwork(copy.deepcopy(rl_module).cpu().eval(), observation_space=observation_space)
+    network = GreedyNetwork(
+        copy.deepcopy(rl_module).cpu().eval(), observation_space=observation_space
+    )
     example = unflatten_paths(
         {spec.path: torch.zeros((2, *spec.shape), dtype=_torch_dtype(spec)) for spec in specs}
     )
@@ -411,6 +498,7 @@ def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: 
         "keys": list(observation_space.spaces),
         "shapes": unflatten_paths({spec.path: list(spec.shape) for spec in specs}),
         "flatten": network.flatten,
+        "scores": network.scores,
         "inputs": [
             {
                 "path": list(spec.path),
@@ -649,8 +737,16 @@ class TorchPolicy:
             {path: torch.from_numpy(np.ascontiguousarray(a)) for path, a in arrays.items()}
         )
 
-    def q_values(self, observations: ObservationBatch) -> np.ndarray:
-        """Q-values of shape ``(batch, num_actions)`` for a batch of dict observations.
+    @property
+    def scores(self) -> str:
+        """What the network returns: ``"q_values"`` (DQN) or ``"action_dist_inputs"`` (PPO).
+
+        Files written before PPO policies (no ``scores`` in the metadata) are DQN's.
+        """
+        return self.metadata.get("scores", SCORES_Q_VALUES)
+
+    def action_scores(self, observations: ObservationBatch) -> np.ndarray:
+        """The network's scores, shape ``(batch, num_actions)``: Q-values or action logits.
 
         Raises:
             ObservationError: As :meth:`network_inputs`.
@@ -659,13 +755,28 @@ class TorchPolicy:
         with torch.no_grad():
             return self.network(inputs).numpy()
 
+    def q_values(self, observations: ObservationBatch) -> np.ndarray:
+        """Q-values of shape ``(batch, num_actions)`` for a batch of dict observations.
+
+        Raises:
+            ObservationError: As :meth:`network_inputs`.
+            ValueError: If the policy was exported from a PPO module, which has no Q-values.
+        """
+        if self.scores != SCORES_Q_VALUES:
+            raise ValueError(
+                f"This policy returns {self.scores} (it was exported from a PPO module), not "
+                "Q-values. Fix: call policy.action_scores(observations); its argmax is the "
+                "greedy action, as for Q-values."
+            )
+        return self.action_scores(observations)
+
     def __call__(self, observations: ObservationBatch) -> np.ndarray:
         """Greedy actions, one per row of the batch.
 
         Raises:
             ObservationError: As :meth:`network_inputs`.
         """
-        return self.q_values(observations).argmax(axis=-1)
+        return self.action_scores(observations).argmax(axis=-1)
 
     def act(self, observation: Mapping[str, Any]) -> int:
         """The greedy action for one (unbatched) dict observation, as ``env.step`` takes it.

@@ -1,4 +1,4 @@
-"""A DQN model that reads a dictionary observation without flattening it.
+"""A DQN (or PPO) model that reads a dictionary observation without flattening it.
 
 RLlib (2.61, new API stack) builds DQN's network from a *Catalog*: an encoder that turns the
 observation into a latent vector, and Q heads on top. Its default catalog has an encoder for a
@@ -15,9 +15,12 @@ dict instead:
   for a nested ``Dict``; keys that RLlib hands over as integers (a uint8 image, a
   ``Discrete``) are converted inside the branch (:class:`ConvertedInputEncoderConfig`).
 - :class:`DictEncoderConfig` / :class:`DictEncoder`: the branches plus the shared trunk.
-- :class:`DictDQNCatalog`: DQN's catalog with the dict encoder; DQN's own Q heads (dueling,
-  distributional) are untouched, and so is what is not the catalog's (double-Q in the loss,
-  n-step returns in replay, the target network in the module).
+- :class:`DictEncoderCatalogMixin` / :func:`dict_encoder_catalog`: any RLlib catalog with the
+  dict encoder. :class:`DictDQNCatalog`: DQN's, whose own Q heads (dueling, distributional)
+  are untouched, and so is what is not the catalog's (double-Q in the loss, n-step returns
+  in replay, the target network in the module). :class:`DictPPOCatalog`: PPO's, whose
+  actor-critic encoder wraps the dict encoder (shared, or one copy each for actor and
+  critic: ``vf_share_layers``), with PPO's own policy and value heads.
 - :func:`configure_model`: one switch between this model and RLlib's flattened baseline
   (the ``FlattenObservations`` connector plus RLlib's default MLP).
 - :func:`build_module_from_config`: the RLModule an algorithm built from a config would use,
@@ -36,8 +39,11 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+from ray.rllib.algorithms.dqn import DQNConfig
 from ray.rllib.algorithms.dqn.default_dqn_rl_module import DefaultDQNRLModule
 from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
+from ray.rllib.algorithms.ppo import PPOConfig
+from ray.rllib.algorithms.ppo.ppo_catalog import PPOCatalog
 from ray.rllib.connectors.env_to_module import FlattenObservations
 from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
@@ -539,7 +545,70 @@ def dict_encoder_config(
     )
 
 
-class DictDQNCatalog(DQNCatalog):
+class DictEncoderCatalogMixin:
+    """Gives an RLlib catalog the :class:`DictEncoder` in place of its default encoder.
+
+    Put it before the catalog class, ``class MyCatalog(DictEncoderCatalogMixin, SomeCatalog)``,
+    so its ``_get_encoder_config`` comes first in the method order. Every RLlib catalog asks
+    that classmethod for the encoder config in ``Catalog._determine_components_hook``
+    (``ray/rllib/core/models/catalog.py``) and sizes its heads from the config's
+    ``output_dims``; whatever the catalog then does with the config is unchanged. DQN's
+    catalog builds it as the module's encoder; PPO's wraps it in an
+    ``ActorCriticEncoderConfig`` (notebook 08). :func:`dict_encoder_catalog` makes such a
+    class for any catalog.
+    """
+
+    @classmethod
+    @override(Catalog)
+    def _get_encoder_config(
+        cls,
+        observation_space: gym.Space,
+        model_config_dict: dict,
+        action_space: gym.Space | None = None,
+    ) -> DictEncoderConfig:
+        return dict_encoder_config(observation_space, model_config_dict)
+
+
+def dict_encoder_catalog(base_catalog_class: type[Catalog]) -> type[Catalog]:
+    """The catalog class ``base_catalog_class`` with the :class:`DictEncoder` as its encoder.
+
+    Notebook 08 shows it. For ``DQNCatalog`` and ``PPOCatalog`` it returns the course's
+    :class:`DictDQNCatalog` and :class:`DictPPOCatalog`, written out as classes (the same
+    mixin): a checkpoint records the catalog by its import path, and a class made here for
+    another catalog has none, so write such a class out the same way before checkpointing.
+
+    Args:
+        base_catalog_class: An RLlib catalog, e.g. ``PPOCatalog`` or ``DQNCatalog``.
+
+    Raises:
+        TypeError: If it is not a subclass of RLlib's ``Catalog``.
+
+    Example:
+        >>> from course_utils.envs import dict_observation_space
+        >>> catalog = dict_encoder_catalog(PPOCatalog)(
+        ...     dict_observation_space(), spaces.Discrete(2), {"trunk_hiddens": [32]}
+        ... )
+        >>> type(catalog.actor_critic_encoder_config.base_encoder_config).__name__
+        'DictEncoderConfig'
+    """
+    if not (isinstance(base_catalog_class, type) and issubclass(base_catalog_class, Catalog)):
+        raise TypeError(
+            f"dict_encoder_catalog needs an RLlib Catalog class (e.g. PPOCatalog), got "
+            f"{base_catalog_class!r}."
+        )
+    if issubclass(base_catalog_class, DictEncoderCatalogMixin):
+        return base_catalog_class
+    written_out = {DQNCatalog: DictDQNCatalog, PPOCatalog: DictPPOCatalog}
+    if base_catalog_class in written_out:
+        return written_out[base_catalog_class]
+    return type(
+        f"Dict{base_catalog_class.__name__}",
+        (DictEncoderCatalogMixin, base_catalog_class),
+        {"__doc__": f"{base_catalog_class.__name__} with the course's DictEncoder."},
+    )
+
+
+class DictDQNCatalog(DictEncoderCatalogMixin, DQNCatalog):
     """DQN's catalog, with the :class:`DictEncoder` in place of RLlib's default encoder.
 
     The finished version of notebook 03's catalog exercise. DQN's RLModule asks its catalog
@@ -559,15 +628,34 @@ class DictDQNCatalog(DQNCatalog):
         (32,)
     """
 
-    @classmethod
-    @override(Catalog)
-    def _get_encoder_config(
-        cls,
-        observation_space: gym.Space,
-        model_config_dict: dict,
-        action_space: gym.Space | None = None,
-    ) -> DictEncoderConfig:
-        return dict_encoder_config(observation_space, model_config_dict)
+
+class DictPPOCatalog(DictEncoderCatalogMixin, PPOCatalog):
+    """PPO's catalog, with the :class:`DictEncoder` as the base of its actor-critic encoder.
+
+    Notebook 08 uses it. ``PPOCatalog.__init__`` (``ray/rllib/algorithms/ppo/ppo_catalog.py``)
+    wraps the encoder config from ``_get_encoder_config`` in an ``ActorCriticEncoderConfig``
+    whose ``shared`` is the model config's ``vf_share_layers``. Shared: one
+    :class:`DictEncoder` feeds both the policy head and the value head. Not shared: the
+    actor and the critic each get their own :class:`DictEncoder` built from the same config
+    (twice the encoder's parameters), and an inference-only module keeps only the actor's.
+    The policy and value heads are PPO's own.
+
+    Example:
+        >>> from course_utils.envs import dict_observation_space
+        >>> catalog = DictPPOCatalog(
+        ...     dict_observation_space(), spaces.Discrete(2),
+        ...     {"trunk_hiddens": [32], "vf_share_layers": True},
+        ... )
+        >>> catalog.latent_dims, catalog.actor_critic_encoder_config.shared
+        ((32,), True)
+    """
+
+
+DICT_CATALOGS: dict[type[AlgorithmConfig], type[Catalog]] = {
+    DQNConfig: DictDQNCatalog,
+    PPOConfig: DictPPOCatalog,
+}
+"""The course's dict-encoder catalog for each algorithm config (:func:`dict_catalog_for`)."""
 
 
 def flatten_observations_connector(
@@ -597,6 +685,21 @@ def _check_flattenable(space: gym.Space, path: tuple[str, ...] = ()) -> None:
         )
 
 
+def dict_catalog_for(config: AlgorithmConfig) -> type[Catalog]:
+    """The course's dict-encoder catalog for a config's algorithm: DQN's or PPO's.
+
+    Raises:
+        TypeError: For another algorithm's config, with how to make its catalog.
+    """
+    for config_class, catalog_class in DICT_CATALOGS.items():
+        if isinstance(config, config_class):
+            return catalog_class
+    raise TypeError(
+        f"configure_model knows the dict catalogs of DQN and PPO, not of {type(config).__name__}. "
+        "Fix: pass catalog_class=dict_encoder_catalog(<that algorithm's catalog class>)."
+    )
+
+
 def configure_model(
     config: AlgorithmConfig,
     observation_space: spaces.Dict,
@@ -606,18 +709,21 @@ def configure_model(
     trunk_hiddens: Sequence[int] = (64,),
     head_hiddens: Sequence[int] = (),
     activation: str = "relu",
+    vf_share_layers: bool | None = None,
+    catalog_class: type[Catalog] | None = None,
 ) -> AlgorithmConfig:
-    """Puts the dict model, or RLlib's flattened baseline, into a DQN config (in place).
+    """Puts the dict model, or RLlib's flattened baseline, into a DQN or PPO config (in place).
 
     The finished version of notebook 03's ``config.rl_module(...)`` exercise; notebook 04's
-    training config (``course_utils.training.build_config``) calls it.
+    training config (``course_utils.training.build_config``) and notebook 08's
+    (``course_utils.ppo.build_ppo_config``) call it.
 
     Both variants get the same layer widths, so a comparison measures the structure, not
     the size: the flattened MLP's first layers are as wide as all branches side by side
     (``len(keys) * width``) and its later layers are the trunk.
 
     Args:
-        config: A ``DQNConfig`` (changed and returned).
+        config: A ``DQNConfig`` or ``PPOConfig`` (changed and returned).
         observation_space: The env's ``Dict`` observation space (sizes the flat MLP).
         flatten: ``False``: the per-key :class:`DictEncoder`. ``True``: RLlib's own way, the
             ``FlattenObservations`` connector plus RLlib's default MLP encoder (it one-hot
@@ -625,8 +731,15 @@ def configure_model(
             are, an image's pixels unscaled).
         branch_hiddens: Layer widths of each key's branch MLP.
         trunk_hiddens: Layer widths of the shared trunk after the concatenation.
-        head_hiddens: Hidden widths of DQN's Q (and value) heads; empty: one linear layer.
+        head_hiddens: Hidden widths of the heads (DQN's Q and value heads, PPO's policy and
+            value heads); empty: one linear layer.
         activation: Activation of every hidden layer.
+        vf_share_layers: PPO only: whether the actor and the critic share one encoder
+            (:class:`DictPPOCatalog`). None: not set, so PPO's default for a model-config
+            dict applies (False) and a DQN config gets no such key.
+        catalog_class: The catalog of the dict model; None: :func:`dict_catalog_for` the
+            config (:class:`DictDQNCatalog` or :class:`DictPPOCatalog`). Another
+            algorithm's: ``dict_encoder_catalog(ItsCatalog)``.
 
     Returns:
         The same config, for chaining.
@@ -634,8 +747,12 @@ def configure_model(
     Raises:
         ValueError: If a key is one the dict encoder cannot encode, or, for ``flatten=True``,
             a category that does not start at 0.
+        TypeError: If the dict model is asked for an algorithm without a course catalog and
+            no ``catalog_class`` is given.
     """
     shared = {"head_fcnet_hiddens": list(head_hiddens), "head_fcnet_activation": activation}
+    if vf_share_layers is not None:
+        shared["vf_share_layers"] = vf_share_layers
     if flatten:
         _check_flattenable(observation_space)
         num_keys = len(observation_space.spaces)
@@ -650,9 +767,10 @@ def configure_model(
         )
         return config
     dict_encoder_config(observation_space, {})  # Fail here, not in an env runner, if unfit.
+    catalog_class = catalog_class or dict_catalog_for(config)
     config.env_runners(env_to_module_connector=None)
     config.rl_module(
-        rl_module_spec=RLModuleSpec(catalog_class=DictDQNCatalog),
+        rl_module_spec=RLModuleSpec(catalog_class=catalog_class),
         model_config={
             **shared,
             "branch_hiddens": list(branch_hiddens),

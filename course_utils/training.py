@@ -33,7 +33,7 @@ import time
 from collections.abc import Callable, Collection, Iterator, Mapping
 from pathlib import Path
 from types import FrameType
-from typing import Any, get_type_hints
+from typing import TYPE_CHECKING, Any, get_type_hints
 
 import gymnasium as gym
 import numpy as np
@@ -44,6 +44,7 @@ from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.rllib.algorithms.dqn import DQN, DQNConfig
 from ray.rllib.algorithms.dqn.dqn_learner import QF_LOSS_KEY
 from ray.rllib.core import DEFAULT_MODULE_ID
+from ray.rllib.core.learner.learner import POLICY_LOSS_KEY
 from ray.rllib.core.rl_module.rl_module import RLModule
 from ray.rllib.utils.metrics import (
     ENV_RUNNER_RESULTS,
@@ -53,11 +54,15 @@ from ray.rllib.utils.metrics import (
 )
 from tqdm.auto import tqdm
 
+from course_utils import camera_env
 from course_utils.dqn import CourseDQN
-from course_utils.envs import ENV_ID, dict_observation_space, register_with_rllib
+from course_utils.envs import ENV_ID, register_with_rllib
 from course_utils.evaluation import evaluate_module
 from course_utils.models import build_module_from_config, configure_model
 from course_utils.ray_session import quiet_rllib_notices
+
+if TYPE_CHECKING:
+    from course_utils.ppo import PPOSettings
 
 FAST_ENV_VAR = "COURSE_FAST"
 """Set to ``1`` (``make test`` and CI do) to shrink every training budget to seconds."""
@@ -81,6 +86,11 @@ class DQNSettings:
     sweep changed the network and n-step; where a field's reason cites a measurement, it is
     from that sweep.
     """
+
+    # --- Environment -----------------------------------------------------------------------
+    env_id: str = ENV_ID
+    """The Gymnasium id trained on and evaluated on: the dict CartPole, notebook 07's
+    ``CartPoleWithCamera-v1``, or a learner's own dict env registered with Gymnasium."""
 
     # --- Model ---------------------------------------------------------------------------
     flatten: bool = False
@@ -276,11 +286,13 @@ def _option_kwargs(name: str, annotation: Any) -> dict[str, Any]:
         return {"type": int, "metavar": "N"}
     if annotation is float:
         return {"type": float, "metavar": "X"}
+    if annotation is str:
+        return {"type": str, "metavar": "NAME"}
     if annotation == tuple[int, ...]:
         return {"type": int, "nargs": "*", "metavar": "WIDTH"}
     raise TypeError(
         f"DQNSettings.{name} is annotated {annotation}, which has no command-line option. "
-        "Use bool, int, float or tuple[int, ...], or add that type to training._option_kwargs."
+        "Use bool, int, float, str or tuple[int, ...], or add that type to training._option_kwargs."
     )
 
 
@@ -379,15 +391,37 @@ def settings_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser
         parser.error(str(error))
 
 
+COURSE_ENVS: dict[str, Callable[[], None]] = {
+    ENV_ID: register_with_rllib,
+    camera_env.ENV_ID: camera_env.register_with_rllib,
+    camera_env.NO_CAMERA_ENV_ID: camera_env.register_with_rllib,
+}
+"""The course's env ids and the function that registers each one's creator with RLlib."""
+
+
+def observation_space(env_id: str) -> gym.Space:
+    """The observation space of the Gymnasium env ``env_id`` (made once, then closed)."""
+    env = gym.make(env_id)
+    try:
+        return env.observation_space
+    finally:
+        env.close()
+
+
 def build_config(settings: DQNSettings) -> DQNConfig:
-    """Turns :class:`DQNSettings` into RLlib's ``DQNConfig`` for the dict CartPole."""
-    register_with_rllib()
+    """Turns :class:`DQNSettings` into RLlib's ``DQNConfig`` for ``settings.env_id``.
+
+    The course's envs are registered with RLlib (:data:`COURSE_ENVS`); any other id is one
+    RLlib makes with ``gym.make``, so it must be registered with Gymnasium in every process
+    that samples (with ``num_env_runners=0``, only this one).
+    """
+    COURSE_ENVS.get(settings.env_id, lambda: None)()
     replay_type = (
         "PrioritizedEpisodeReplayBuffer" if settings.prioritized_replay else "EpisodeReplayBuffer"
     )
     config = (
         DQNConfig(algo_class=CourseDQN if settings.course_replay else DQN)
-        .environment(ENV_ID)
+        .environment(settings.env_id)
         .env_runners(
             num_env_runners=settings.num_env_runners,
             num_envs_per_env_runner=settings.num_envs_per_env_runner,
@@ -415,7 +449,7 @@ def build_config(settings: DQNSettings) -> DQNConfig:
     )
     return configure_model(
         config,
-        dict_observation_space(),
+        observation_space(settings.env_id),
         flatten=settings.flatten,
         branch_hiddens=settings.branch_hiddens,
         trunk_hiddens=settings.trunk_hiddens,
@@ -484,7 +518,7 @@ class TrainingResult:
     Attributes:
         history: One row per iteration: ``iteration``, ``env_steps``, ``time_s``,
             ``episode_return_mean`` (training episodes, exploration on), ``eval_return_mean``
-            (greedy; NaN where not evaluated), ``loss``.
+            (greedy; NaN where not evaluated), ``loss`` (DQN: the TD loss; PPO: the policy loss).
         checkpoint: Path of the last checkpoint, or None if none was written.
         solved: Whether a greedy evaluation reached ``settings.target_return``.
         interrupted: Whether Ctrl-C or SIGTERM ended the run (history and checkpoint are
@@ -498,7 +532,7 @@ class TrainingResult:
     solved: bool
     interrupted: bool
     algo: Algorithm
-    settings: DQNSettings
+    settings: DQNSettings | PPOSettings
 
     @property
     def best_eval_return(self) -> float:
@@ -526,7 +560,8 @@ def iteration_row(result: dict, iteration: int) -> dict[str, float]:
         "time_s": math.nan,
         "episode_return_mean": float(runners.get(EPISODE_RETURN_MEAN, math.nan)),
         "eval_return_mean": math.nan,
-        "loss": float(learner.get(QF_LOSS_KEY, math.nan)),
+        # DQN reports its TD loss; PPO its clipped surrogate (policy) loss.
+        "loss": float(learner.get(QF_LOSS_KEY, learner.get(POLICY_LOSS_KEY, math.nan))),
     }
 
 
@@ -583,7 +618,7 @@ SETTINGS_FILE = "settings.json"
 
 
 def train(
-    settings: DQNSettings | None = None,
+    settings: DQNSettings | PPOSettings | None = None,
     *,
     out_dir: str | Path | None = None,
     progress: bool = True,
@@ -591,20 +626,26 @@ def train(
     algo: Algorithm | None = None,
     history: pd.DataFrame | None = None,
 ) -> TrainingResult:
-    """Trains DQN until a greedy evaluation reaches the target or the budget runs out.
+    """Trains DQN (or PPO) until a greedy evaluation reaches the target or the budget runs out.
 
-    Needs a running Ray (see :func:`course_utils.ray_session.ray_session`).
+    Needs a running Ray (see :func:`course_utils.ray_session.ray_session`). The loop reads
+    only the budget, evaluation and checkpoint fields of the settings, which
+    :class:`~course_utils.ppo.PPOSettings` has too: notebook 08 trains PPO with it
+    (:func:`course_utils.ppo.train_ppo` passes the PPO algorithm as ``algo``). Greedy
+    evaluation is :func:`~course_utils.evaluation.evaluate_module`, whose policy is the argmax
+    of DQN's Q-values or of PPO's ``action_dist_inputs``.
 
     Args:
-        settings: The hyperparameters; :func:`default_settings` if None.
+        settings: The hyperparameters; :func:`default_settings` if None. Settings of another
+            algorithm (``PPOSettings``) need ``algo``.
         out_dir: Where the run is kept: ``settings.json`` at the start, ``checkpoint/`` and
             ``history.csv`` every ``checkpoint_every_iterations`` and at the end. None: no
             files.
         progress: Show a tqdm progress bar over env steps (Jupyter or terminal).
         on_iteration: Called with the history so far after every iteration, e.g. to redraw
             a live learning curve.
-        algo: An algorithm to continue training (e.g. restored from a checkpoint); None
-            builds a new one from ``settings``. Its env-step counter carries on.
+        algo: An algorithm to train or continue training (e.g. restored from a checkpoint);
+            None builds a new DQN from ``settings``. Its env-step counter carries on.
         history: The history of the run being continued (see :func:`resume`); its
             iterations and times carry on.
 
@@ -612,8 +653,16 @@ def train(
         A :class:`TrainingResult`. Ctrl-C or SIGTERM stops the loop after the current
         iteration (a second Ctrl-C at once): the history so far is kept and a checkpoint of
         the current state is written (if ``out_dir`` is set).
+
+    Raises:
+        TypeError: If ``settings`` are not ``DQNSettings`` and no ``algo`` is given.
     """
     settings = settings or default_settings()
+    if algo is None and not isinstance(settings, DQNSettings):
+        raise TypeError(
+            f"train() builds a DQN from DQNSettings; with {type(settings).__name__} pass the "
+            "algorithm as algo=..., or call course_utils.ppo.train_ppo(settings) for PPO."
+        )
     torch.set_num_threads(settings.torch_threads)
     algo = algo or build_algo(settings)
     out = Path(out_dir) if out_dir is not None else None
@@ -627,7 +676,12 @@ def train(
     checkpointed_rows = len(rows) if history is not None else -1
     start = time.perf_counter() - (rows[-1]["time_s"] if rows else 0.0)
     every = settings.eval_every_env_steps
-    bar = tqdm(total=settings.max_env_steps, unit="step", disable=not progress, desc="DQN")
+    bar = tqdm(
+        total=settings.max_env_steps,
+        unit="step",
+        disable=not progress,
+        desc=algorithm_name(settings),
+    )
 
     def save() -> Path:
         """Writes the history and a checkpoint together, so a resume finds them in step."""
@@ -650,6 +704,7 @@ def train(
                         algo.get_module(),
                         episodes=settings.eval_episodes,
                         seed=settings.seed + 10_000,
+                        env_id=settings.env_id,
                     )
                     row["eval_return_mean"] = evaluation.mean_return
                     solved = evaluation.mean_return >= settings.target_return
@@ -715,12 +770,18 @@ def resume(out_dir: str | Path, **train_kwargs: Any) -> TrainingResult:
     return train(settings, out_dir=out, algo=algo, history=history, **train_kwargs)
 
 
+def algorithm_name(settings: DQNSettings | PPOSettings) -> str:
+    """``"DQN"`` for :class:`DQNSettings`, ``"PPO"`` for ``PPOSettings``: the class name's stem."""
+    return type(settings).__name__.removesuffix("Settings")
+
+
 def summary_line(result: TrainingResult) -> str:
     """One line on how a run ended, e.g. ``DQN solved: ... env steps, ... s, greedy mean ...``."""
     ending = "interrupted" if result.interrupted else "solved" if result.solved else "stopped"
     seconds = result.history["time_s"].iloc[-1] if len(result.history) else 0.0
     return (
-        f"DQN {ending} after {result.env_steps:,} env steps and {seconds:.0f} s; "
+        f"{algorithm_name(result.settings)} {ending} after {result.env_steps:,} env steps and "
+        f"{seconds:.0f} s; "
         f"best greedy mean return {result.best_eval_return:.1f}"
     )
 

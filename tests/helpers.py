@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -90,3 +93,27 @@ def exported_policy_file(folder: Path, *, flatten: bool = False) -> Path:
         folder / "policy.pt",
         observation_space=dict_observation_space(),
     )
+
+
+def ppo_module(*, seed: int = 0, vf_share_layers: bool = True) -> RLModule:
+    """An untrained PPO module with the dict encoder and :func:`spread_weights`' seeded weights."""
+    from course_utils.ppo import PPOSettings, build_ppo_module
+
+    module = build_ppo_module(PPOSettings(vf_share_layers=vf_share_layers))
+    return spread_weights(module, seed=seed)
+
+
+def run_without_ray(script: str) -> list[str]:
+    """Runs ``script`` in a fresh interpreter in which ``import ray`` fails; its output words.
+
+    The script's first line makes any ``import ray`` raise ImportError, so whatever the script
+    loads and runs (a policy file) provably needs no Ray.
+    """
+    code = 'import sys\nsys.modules["ray"] = None  # any "import ray" now raises ImportError\n'
+    completed = subprocess.run(
+        [sys.executable, "-c", code + textwrap.dedent(script)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return completed.stdout.split()

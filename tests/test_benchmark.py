@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from course_utils.ppo import PPOSettings, build_ppo_algo
 from course_utils.training import DQNSettings, settings_from_args
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "time_to_solve.py"
@@ -61,6 +62,19 @@ def test_rllib_tuned_is_built_by_its_seeding_builder():
     """The rllib_tuned row uses build_rllib_tuned (which seeds the replay buffer), no copy."""
     configuration = time_to_solve.CONFIGURATIONS["rllib_tuned"]
     assert configuration.build is time_to_solve.build_rllib_tuned
+
+
+def test_ppo_dict_is_ppo_measured_like_the_dqn_runs():
+    """ppo_dict trains course_utils.ppo's PPO with the benchmark's env, seed and measure (budget,
+    evaluation cadence and episodes, target) and PPO's own hyperparameters."""
+    configuration = time_to_solve.CONFIGURATIONS["ppo_dict"]
+    assert configuration.build is build_ppo_algo
+    measure = dataclasses.replace(SHORT, seed=4, eval_episodes=20, target_return=475.0, lr=0.1)
+    settings = configuration.settings(measure)
+    assert isinstance(settings, PPOSettings)
+    assert (settings.seed, settings.max_env_steps, settings.eval_every_env_steps) == (4, 400, 400)
+    assert (settings.eval_episodes, settings.target_return) == (20, 475.0)
+    assert settings.lr == PPOSettings().lr  # DQN's options are DQN's only
 
 
 def test_settings_come_from_the_shared_options():

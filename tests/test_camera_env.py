@@ -1,17 +1,20 @@
 """Notebook 07's camera CartPole: what the image shows, the other keys, the model and replay.
 
 The contract it shares with the dict CartPole (check_env, CartPole-v1's dynamics step by step,
-registration, env_config) is tested in ``test_envs.py``.
+registration, env_config) is tested in ``test_envs.py``; the same contract tests run here on
+the ablation without the camera (``CartPoleWithoutCamera-v1``), at the end of the file.
 """
 
 from __future__ import annotations
 
 import math
+import types
 from collections.abc import Iterator
 
 import gymnasium as gym
 import numpy as np
 import pytest
+import test_envs
 import torch
 from PIL import Image
 from ray.rllib.algorithms.dqn import DQNConfig
@@ -27,12 +30,15 @@ from course_utils.camera_env import (
     CART_LEVEL,
     ENV_ID,
     INITIAL_PREVIOUS_ACTION,
+    NO_CAMERA_ENV_ID,
     POLE_LEVEL,
     SUPERSAMPLING,
     VIEW_WIDTH,
     CartPoleCamera,
     CartPoleWithCamera,
+    CartPoleWithoutCamera,
     camera_observation_space,
+    no_camera_observation_space,
     to_camera_observation,
 )
 from course_utils.envs import CART_X_THRESHOLD, POLE_ANGLE_THRESHOLD, headless_sdl_defaults
@@ -465,3 +471,133 @@ def test_a_48_px_camera_would_take_4670_bytes_per_transition() -> None:
         episode_ids=["one"] * 4,
     )
     assert buffer.bytes_per_transition == 4670
+
+
+# --- The ablation without the camera: the contract tests of test_envs.py ----------------------
+
+NO_CAMERA = test_envs.EnvUnderTest(
+    # The module's names as the contract tests read them, for the second id it registers.
+    types.SimpleNamespace(
+        __name__=camera_env.__name__,
+        ENV_ID=NO_CAMERA_ENV_ID,
+        register_env=camera_env.register_env,
+        make_env=camera_env.make_no_camera_env,
+        register_with_rllib=camera_env.register_with_rllib,
+    ),
+    CartPoleWithoutCamera,
+    lambda state, action: {
+        key: value
+        for key, value in test_envs._expected_camera_observation(state, action).items()
+        if key != "camera"
+    },
+)
+
+
+class TestContractWithoutCamera:
+    """The contract tests of test_envs.py that apply, on the env without the camera (all but
+    those about the module's own import and docstrings, which test_envs.py runs for
+    camera_env on the camera variant). The class keeps its ``variant`` and ``env`` fixtures
+    from replacing the camera env's ``env`` fixture of the tests above."""
+
+    @pytest.fixture(name="variant")
+    def no_camera_variant(self) -> test_envs.EnvUnderTest:
+        """The env without the camera, as a contract-test variant."""
+        return NO_CAMERA
+
+    @pytest.fixture(name="env")
+    def no_camera_env(self) -> Iterator[CartPoleWithoutCamera]:
+        """A bare env without the camera, closed afterwards."""
+        environment = CartPoleWithoutCamera()
+        yield environment
+        environment.close()
+
+    test_check_env_passes_on_unwrapped_env = staticmethod(
+        test_envs.test_check_env_passes_on_unwrapped_env
+    )
+    test_check_env_passes_on_made_env = staticmethod(test_envs.test_check_env_passes_on_made_env)
+    test_same_seed_gives_the_same_episode = staticmethod(
+        test_envs.test_same_seed_gives_the_same_episode
+    )
+    test_different_seeds_give_different_starts = staticmethod(
+        test_envs.test_different_seeds_give_different_starts
+    )
+    test_balanced_episode_equals_cartpole_until_truncation = staticmethod(
+        test_envs.test_balanced_episode_equals_cartpole_until_truncation
+    )
+    test_random_episode_equals_cartpole_until_termination = staticmethod(
+        test_envs.test_random_episode_equals_cartpole_until_termination
+    )
+    test_sutton_barto_reward_equals_cartpole = staticmethod(
+        test_envs.test_sutton_barto_reward_equals_cartpole
+    )
+    test_every_observation_of_an_episode_is_in_the_space = staticmethod(
+        test_envs.test_every_observation_of_an_episode_is_in_the_space
+    )
+    test_observations_do_not_change_after_they_are_returned = staticmethod(
+        test_envs.test_observations_do_not_change_after_they_are_returned
+    )
+    test_rgb_array_render_headless = staticmethod(test_envs.test_rgb_array_render_headless)
+    test_env_config_style_construction = staticmethod(test_envs.test_env_config_style_construction)
+    test_keyword_arguments_override_env_config = staticmethod(
+        test_envs.test_keyword_arguments_override_env_config
+    )
+    test_invalid_action_raises_value_error = staticmethod(
+        test_envs.test_invalid_action_raises_value_error
+    )
+    test_valid_actions_are_accepted = staticmethod(test_envs.test_valid_actions_are_accepted)
+    test_step_before_reset_raises_runtime_error = staticmethod(
+        test_envs.test_step_before_reset_raises_runtime_error
+    )
+    test_unknown_env_config_key_raises_value_error = staticmethod(
+        test_envs.test_unknown_env_config_key_raises_value_error
+    )
+    test_non_dict_env_config_raises_type_error = staticmethod(
+        test_envs.test_non_dict_env_config_raises_type_error
+    )
+    test_unknown_render_mode_raises_value_error = staticmethod(
+        test_envs.test_unknown_render_mode_raises_value_error
+    )
+    test_env_id_is_registered_with_cartpole_v1_limit = staticmethod(
+        test_envs.test_env_id_is_registered_with_cartpole_v1_limit
+    )
+    test_register_env_again_is_a_silent_no_op = staticmethod(
+        test_envs.test_register_env_again_is_a_silent_no_op
+    )
+    test_make_env_adds_time_limit_and_passes_config = staticmethod(
+        test_envs.test_make_env_adds_time_limit_and_passes_config
+    )
+    test_register_with_rllib_registers_the_creator = staticmethod(
+        test_envs.test_register_with_rllib_registers_the_creator
+    )
+
+
+def test_without_the_camera_the_episode_is_the_camera_envs_minus_the_image() -> None:
+    """Same seed and actions: every observation is the camera env's without "camera", and
+    the space is the camera space without it."""
+    assert no_camera_observation_space() == gym.spaces.Dict(
+        {k: v for k, v in camera_observation_space().items() if k != "camera"}
+    )
+    with_camera, without = gym.make(ENV_ID), gym.make(NO_CAMERA_ENV_ID)
+    first, _ = with_camera.reset(seed=5)
+    second, _ = without.reset(seed=5)
+    for action in (1, 0, 0, 1, 1, 1, None):
+        assert list(second) == ["motion", "previous_action"]
+        np.testing.assert_array_equal(second["motion"], first["motion"], strict=True)
+        assert second["previous_action"] == first["previous_action"]
+        if action is not None:
+            first, second = with_camera.step(action)[0], without.step(action)[0]
+    with_camera.close()
+    without.close()
+
+
+def test_the_no_camera_env_draws_no_image(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Stepping CartPoleWithoutCamera never calls the camera (so it steps fast)."""
+
+    def fail(*args: object) -> None:
+        raise AssertionError("the camera was drawn")
+
+    monkeypatch.setattr(CartPoleCamera, "draw", fail)
+    environment = CartPoleWithoutCamera()
+    environment.reset(seed=0)
+    environment.step(1)
+    environment.close()

@@ -4,18 +4,23 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import imageio.v3 as iio
 import pandas as pd
 import pytest
 from helpers import exported_policy_file
 
+from course_utils import camera_env
 from course_utils.__main__ import build_parser, main
 from course_utils.evaluation import load_policy
 from course_utils.training import DQNSettings, default_settings, setting_docs, settings_from_args
+
+REPO = Path(__file__).resolve().parents[1]
 
 MEAN_RETURN = re.compile(r"Greedy evaluation over \d+ episodes: mean return ([0-9.]+)")
 """The final evaluation line of train and evaluate (not train's "best greedy mean return")."""
@@ -119,8 +124,13 @@ def test_bad_arguments_are_refused_by_the_parser(args, message, capsys):
     assert err.startswith("usage: python -m course_utils")
 
 
-def changed(value: bool | int | float | tuple[int, ...]) -> bool | int | float | tuple[int, ...]:
-    """A valid value other than the default, of the same type."""
+Setting = bool | int | float | str | tuple[int, ...]
+
+
+def changed(value: Setting) -> Setting:
+    """A valid value other than the default, of the same type (an env id: the camera env's)."""
+    if isinstance(value, str):
+        return camera_env.ENV_ID
     if isinstance(value, bool):
         return not value
     if isinstance(value, tuple):
@@ -128,9 +138,11 @@ def changed(value: bool | int | float | tuple[int, ...]) -> bool | int | float |
     return value + 1 if isinstance(value, int) else value / 2
 
 
-def option(name: str, value: bool | int | float | tuple[int, ...]) -> list[str]:
+def option(name: str, value: Setting) -> list[str]:
     """The command-line words that set the field ``name`` to ``value``."""
     flag = "--" + name.replace("_", "-")
+    if isinstance(value, str):
+        return [flag, value]
     if isinstance(value, bool):
         return [flag if value else "--no-" + flag[2:]]
     if isinstance(value, tuple):
@@ -287,3 +299,119 @@ def test_tune_values_take_the_fields_type(monkeypatch, tmp_path):
         ("lr", list(tuning.DEFAULT_VALUES), [0, 1], 2_000),
     ]
     assert all(type(value) is int for value in grids[0][1])
+
+
+# --- Without make (Windows): lab and test -------------------------------------------------
+
+
+def makefile_recipe(target: str) -> list[str]:
+    """The recipe lines of a Makefile target, as written (tabs stripped)."""
+    lines = (REPO / "Makefile").read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"{target}:"))
+    recipe = []
+    for line in lines[start + 1 :]:
+        if not line.startswith("\t"):
+            break
+        recipe.append(line.strip())
+    return recipe
+
+
+def test_test_command_runs_what_make_test_runs(monkeypatch, capsys):
+    """``test`` runs ruff check, ruff format --check and pytest, in make test's order, with
+    pytest in fast mode; ``--dry-run`` prints them, one ``$`` line each."""
+    from course_utils import __main__ as cli
+
+    runs = []
+    monkeypatch.setattr(cli, "run_commands", lambda commands, **kw: runs.append((commands, kw)))
+    cli.main(["test"])
+    ((commands, options),) = runs
+    words = [command[2:] for command in commands]  # after "python -m"
+    assert words == [["ruff", "check", "."], ["ruff", "format", "--check", "."], ["pytest"]]
+    make_words = [
+        line.split("$(BIN)/")[-1].replace("python -m ", "") for line in makefile_recipe("test")
+    ]
+    assert make_words == [" ".join(w) for w in words]
+    assert options["env"]["COURSE_FAST"] == "1" and not options["dry_run"]
+    monkeypatch.undo()
+    assert main(["test", "--dry-run"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert [line.split(" -m ", 1)[1] for line in printed] == [" ".join(w) for w in words]
+
+
+def test_run_commands_stops_at_the_first_failure(capsys):
+    """A failing command's status is returned and the commands after it do not run."""
+    from course_utils.__main__ import run_commands
+
+    fail = [sys.executable, "-c", "raise SystemExit(3)"]
+    never = [sys.executable, "-c", "print('should not run')"]
+    assert run_commands([fail, never], dry_run=False) == 3
+    assert "should not run" not in capsys.readouterr().out
+
+
+def test_lab_command_has_make_labs_options():
+    """``lab`` passes JupyterLab the options ``make lab``'s recipe passes (``make -n``)."""
+    import shlex
+
+    from course_utils.__main__ import lab_command
+
+    env = {k: v for k, v in os.environ.items() if k not in {"MAKEFLAGS", "MFLAGS", "MAKELEVEL"}}
+    dry_run = subprocess.run(
+        ["make", "--no-print-directory", "--dry-run", "--old-file=.venv/.installed", "lab"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=30,
+    )
+    (line,) = [line for line in dry_run.stdout.splitlines() if "jupyter lab" in line]
+    assert lab_command(8888)[3:] == shlex.split(line)[2:]
+
+
+def test_lab_serves_the_current_folder(tmp_path):
+    """``lab --port N`` starts JupyterLab as make lab does, on the folder it runs in, and
+    stopping it (SIGTERM) stops JupyterLab."""
+    import json
+    import socket
+    import time
+    import urllib.request
+
+    import psutil
+
+    (tmp_path / "hello.ipynb").write_text(
+        '{"cells": [], "metadata": {}, "nbformat": 4, "nbformat_minor": 5}'
+    )
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    token = "course-cli-test"
+    server = subprocess.Popen(
+        [sys.executable, "-m", "course_utils", "lab", "--port", str(port)],
+        cwd=tmp_path,
+        env={**os.environ, "JUPYTER_TOKEN": token},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        request = urllib.request.Request(
+            f"http://localhost:{port}/api/contents", headers={"Authorization": f"token {token}"}
+        )
+        deadline = time.monotonic() + 120
+        while True:
+            assert server.poll() is None, "JupyterLab exited"
+            try:
+                with urllib.request.urlopen(request, timeout=10) as response:
+                    listing = json.load(response)
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "JupyterLab did not answer in 120 s"
+                time.sleep(0.5)
+        assert [item["name"] for item in listing["content"]] == ["hello.ipynb"]
+        jupyterlab = psutil.Process(server.pid).children(recursive=True)
+    finally:
+        server.terminate()
+        server.wait(timeout=60)
+    # Stopping the command stops the JupyterLab it started: nothing is left running.
+    assert jupyterlab, "expected the JupyterLab process below the command"
+    _, alive = psutil.wait_procs(jupyterlab, timeout=60)
+    assert not alive, [process.cmdline() for process in alive]

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-import textwrap
 import zipfile
 
 import numpy as np
 import pytest
 import torch
-from helpers import balancing_batch_policy, dqn_module, exported_policy_file, sampled_observations
+from helpers import (
+    balancing_batch_policy,
+    dqn_module,
+    exported_policy_file,
+    run_without_ray,
+    sampled_observations,
+)
 from multimodal import CAMERA_SHAPE, multimodal_batch, multimodal_module, multimodal_space
 from ray.rllib.core.columns import Columns
 from ray.rllib.utils.torch_utils import convert_to_torch_tensor
@@ -77,19 +80,14 @@ def test_a_module_without_observation_space_is_refused_with_what_to_pass():
 def test_policy_file_loads_and_acts_without_ray(tmp_path):
     """A fresh interpreter in which importing Ray fails still loads and runs the policy."""
     path = exported_policy_file(tmp_path)
-    script = textwrap.dedent(
+    output = run_without_ray(
         f"""
-        import sys
-        sys.modules["ray"] = None  # any "import ray" now raises ImportError
         from course_utils.evaluation import load_policy, run_greedy_episodes
         policy = load_policy({str(path)!r})
         print(run_greedy_episodes(policy, episodes=2).mean_return)
         print(policy.act({{"cart": [0.0, 0.0], "pole": [0.01, 0.0]}}))
         """
     )
-    output = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, check=True
-    ).stdout.split()
     assert 1 <= float(output[0]) <= 500
     assert output[1] in {"0", "1"}
 
@@ -444,10 +442,8 @@ def test_a_multimodal_policy_file_loads_and_acts_without_ray(multimodal_policy, 
     """uint8, int and nested keys need no Ray either."""
     module, _ = multimodal_policy
     path = export_policy(module, tmp_path / "policy.pt", observation_space=multimodal_space())
-    script = textwrap.dedent(
+    output = run_without_ray(
         f"""
-        import sys
-        sys.modules["ray"] = None  # any "import ray" now raises ImportError
         import numpy as np
         from course_utils.evaluation import load_policy
         policy = load_policy({str(path)!r})
@@ -459,7 +455,4 @@ def test_a_multimodal_policy_file_loads_and_acts_without_ray(multimodal_policy, 
         print(policy.act(observation))
         """
     )
-    output = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, check=True
-    ).stdout.split()
     assert output[-1] in {"0", "1"}

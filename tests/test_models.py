@@ -18,6 +18,10 @@ from multimodal import (
     multimodal_module,
 )
 from ray.rllib.algorithms.dqn import DQNConfig
+from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
+from ray.rllib.algorithms.ppo import PPOConfig
+from ray.rllib.algorithms.ppo.ppo_catalog import PPOCatalog
+from ray.rllib.algorithms.sac.sac_catalog import SACCatalog
 from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.models.base import ENCODER_OUT
@@ -35,7 +39,9 @@ from course_utils.models import (
     ConvertedInputEncoderConfig,
     DictDQNCatalog,
     DictEncoder,
+    DictEncoderCatalogMixin,
     DictEncoderConfig,
+    DictPPOCatalog,
     OneHot,
     ToFloat,
     branch_config,
@@ -44,6 +50,8 @@ from course_utils.models import (
     count_params,
     default_conv_filters,
     describe_network,
+    dict_catalog_for,
+    dict_encoder_catalog,
     dict_encoder_config,
     flatten_observations_connector,
     rl_module_spaces,
@@ -507,3 +515,94 @@ def test_the_flattened_baseline_refuses_categories_that_do_not_start_at_zero():
     with pytest.raises(ValueError, match=r"obs\['cell'\].*MultiDiscrete.*do not start at 0"):
         multimodal_config(flatten=True)
     assert isinstance(multimodal_config(flatten=False), DQNConfig)
+
+
+# --- The catalog override for any algorithm: the mixin and the factory (notebook 08) --------
+
+
+def test_the_factory_gives_the_written_out_catalogs_for_dqn_and_ppo():
+    """dict_encoder_catalog(DQNCatalog / PPOCatalog) is the course's named class (importable,
+    as a checkpoint records it), and both are the mixin on RLlib's catalog."""
+    assert dict_encoder_catalog(DQNCatalog) is DictDQNCatalog
+    assert dict_encoder_catalog(PPOCatalog) is DictPPOCatalog
+    assert dict_encoder_catalog(DictPPOCatalog) is DictPPOCatalog
+    for catalog, base in ((DictDQNCatalog, DQNCatalog), (DictPPOCatalog, PPOCatalog)):
+        assert catalog.__mro__[1:3] == (DictEncoderCatalogMixin, base)
+
+
+def test_the_factory_gives_another_catalog_the_dict_encoder():
+    """Any RLlib catalog (here SAC's) asks the mixin for its encoder config."""
+    catalog_class = dict_encoder_catalog(SACCatalog)
+    assert issubclass(catalog_class, SACCatalog)
+    config = catalog_class._get_encoder_config(dict_observation_space(), {"trunk_hiddens": [16]})
+    assert isinstance(config, DictEncoderConfig) and config.output_dims == (16,)
+    with pytest.raises(TypeError, match="needs an RLlib Catalog class"):
+        dict_encoder_catalog(DictEncoder)
+
+
+@pytest.mark.parametrize("catalog_class", [DictDQNCatalog, DictPPOCatalog], ids=["dqn", "ppo"])
+def test_dqn_and_ppo_catalogs_build_a_dict_encoder(catalog_class):
+    model_config = {"num_atoms": 1, "trunk_hiddens": [24], "vf_share_layers": True}
+    catalog = catalog_class(dict_observation_space(), spaces.Discrete(2), model_config)
+    assert catalog.latent_dims == (24,)
+    if catalog_class is DictPPOCatalog:
+        encoder = catalog.build_actor_critic_encoder(framework="torch").encoder
+    else:
+        encoder = catalog.build_encoder(framework="torch")
+    assert isinstance(encoder, DictEncoder) and list(encoder.branches) == ["cart", "pole"]
+
+
+@pytest.mark.parametrize("catalog_class", [DictDQNCatalog, DictPPOCatalog], ids=["dqn", "ppo"])
+def test_an_unsupported_subspace_errors_in_every_catalog(catalog_class):
+    bad = spaces.Dict({"cart": spaces.Box(-1, 1, (2,)), "note": spaces.Text(5)})
+    with pytest.raises(ValueError, match=r"Observation key 'note'.*Supported sub-spaces"):
+        catalog_class(bad, spaces.Discrete(2), {"num_atoms": 1})
+
+
+@pytest.mark.parametrize("shared", [True, False], ids=["shared", "separate"])
+def test_vf_share_layers_decides_one_dict_encoder_or_one_each(shared):
+    """PPO's actor-critic encoder wraps one DictEncoder (shared) or builds two (actor,
+    critic), each as large as the shared one."""
+    catalog = DictPPOCatalog(
+        dict_observation_space(), spaces.Discrete(2), {"vf_share_layers": shared}
+    )
+    encoder = catalog.build_actor_critic_encoder(framework="torch")
+    single = count_params(dict_encoder_config(dict_observation_space(), {}).build())
+    if shared:
+        assert isinstance(encoder.encoder, DictEncoder)
+        assert count_params(encoder) == single
+    else:
+        assert isinstance(encoder.actor_encoder, DictEncoder)
+        assert isinstance(encoder.critic_encoder, DictEncoder)
+        assert encoder.actor_encoder is not encoder.critic_encoder
+        assert count_params(encoder) == 2 * single
+
+
+def test_configure_model_picks_the_catalog_from_the_config():
+    """A PPOConfig gets DictPPOCatalog, a DQNConfig DictDQNCatalog (no vf_share_layers key
+    unless asked), and another algorithm's config needs its catalog class passed."""
+    space = dict_observation_space()
+    dqn = configure_model(DQNConfig().environment(ENV_ID), space)
+    assert dqn.rl_module_spec.catalog_class is DictDQNCatalog
+    assert "vf_share_layers" not in dqn._model_config
+    ppo = configure_model(PPOConfig().environment(ENV_ID), space, vf_share_layers=True)
+    assert ppo.rl_module_spec.catalog_class is DictPPOCatalog
+    assert ppo.model_config["vf_share_layers"] is True
+    assert dict_catalog_for(PPOConfig()) is DictPPOCatalog
+    from ray.rllib.algorithms.sac import SACConfig
+
+    with pytest.raises(TypeError, match="catalog_class=dict_encoder_catalog"):
+        configure_model(SACConfig(), space)
+    sac = configure_model(SACConfig(), space, catalog_class=dict_encoder_catalog(SACCatalog))
+    assert issubclass(sac.rl_module_spec.catalog_class, SACCatalog)
+
+
+def test_a_flattened_ppo_baseline_keeps_the_vf_share_layers_asked_for():
+    config = configure_model(
+        PPOConfig().environment(ENV_ID),
+        dict_observation_space(),
+        flatten=True,
+        vf_share_layers=False,
+    )
+    assert config.model_config["vf_share_layers"] is False
+    assert config._env_to_module_connector is flatten_observations_connector
