@@ -9,7 +9,14 @@ LAB_PORT ?= 8888
 # Jupyter refuses to run as root unless told; root is usual in containers and CI machines.
 LAB_ARGS ?= $(if $(filter 0,$(shell id -u)),--allow-root)
 
-.PHONY: lab test lint format notebooks train doctor benchmark clean
+WHEELHOUSE ?= wheelhouse
+# The fresh venv `make test-offline` installs into from the wheelhouse (removed afterwards).
+OFFLINE_VENV ?= /tmp/rllib-course-offline-venv
+# As root (CI), the offline install runs in a network namespace of its own: no network at all.
+NO_NETWORK ?= $(if $(filter 0,$(shell id -u)),unshare --net)
+
+.PHONY: lab test test-browser wheelhouse install-offline test-offline lint format notebooks \
+	train doctor benchmark clean
 
 $(INSTALLED): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,6 +36,43 @@ test: $(INSTALLED)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	COURSE_FAST=1 $(BIN)/python -m pytest
+
+## The course in a real browser: JupyterLab on a copy of the course, every student notebook
+## run with "Restart Kernel and Run All Cells" (fast mode) in headless Chromium (Debian's
+## `chromium`, never a download; CHROMIUM=path for another), one solution checked as stored.
+## Screenshots and report.txt in runs/browser/<timestamp>/. Not part of `make test`.
+test-browser: $(INSTALLED)
+	$(BIN)/python -m pytest browser_tests -p no:cacheprovider -v -s
+
+## Every pinned package as a wheel in wheelhouse/ (plus the build backend, so that the course
+## itself installs offline too). pip reuses its cache and skips wheels already there.
+wheelhouse: $(WHEELHOUSE)/.complete
+
+$(WHEELHOUSE)/.complete: pyproject.toml $(INSTALLED)
+	$(BIN)/python -m pip download --quiet --dest $(WHEELHOUSE) ".[dev]" \
+		$$($(BIN)/python -c "import tomllib; print(*tomllib.load(open('pyproject.toml', 'rb'))['build-system']['requires'])")
+	touch $@
+
+## Create .venv from wheelhouse/ with no network (copy the course folder with its wheelhouse
+## to a machine of the same platform first).
+install-offline:
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --no-index --find-links $(WHEELHOUSE) -e ".[dev]"
+	touch $(INSTALLED)
+
+## CI's check of the offline install: a fresh venv installed from the wheelhouse with no index,
+## no pip configuration and (as root) no network, then the course's stack imported from it.
+test-offline: wheelhouse
+	rm -rf $(OFFLINE_VENV)
+	$(PYTHON) -m venv $(OFFLINE_VENV)
+	env -u PIP_FIND_LINKS -u PIP_INDEX_URL -u PIP_EXTRA_INDEX_URL -u PIP_CONSTRAINT \
+		PIP_CONFIG_FILE=/dev/null $(NO_NETWORK) $(OFFLINE_VENV)/bin/python -m pip install \
+		--quiet --no-index --find-links $(WHEELHOUSE) -e ".[dev]"
+	cd /tmp && $(OFFLINE_VENV)/bin/python -c "import ray, torch, gymnasium, course_utils; \
+		from course_utils.training import build_module, DQNSettings; build_module(DQNSettings()); \
+		print('offline venv:', 'ray', ray.__version__, 'torch', torch.__version__, \
+		'gymnasium', gymnasium.__version__, 'course_utils from', course_utils.__file__)"
+	rm -rf $(OFFLINE_VENV)
 
 ## Re-run every solution notebook in full mode to refresh its stored outputs, then regenerate
 ## the student notebooks from the solutions. Takes as long as the notebooks take to run.

@@ -32,3 +32,4 @@ dependencies:
       - jupyter-client==8.10.0
       - packaging==26.4
       - pyyaml==6.0.4
+      - playwright==1.66.0
