@@ -265,6 +265,20 @@ def to_camera_observation(
     state = np.asarray(state, dtype=np.float32)
     return {
         "camera": camera.draw(float(state[0]), float(state[2])),
+        **vector_observation(state, previous_action),
+    }
+
+
+def vector_observation(state: np.ndarray, previous_action: int) -> dict[str, Any]:
+    """The keys beside the camera: ``"motion"`` (a copy of the velocities) and
+    ``"previous_action"``; the whole observation of :class:`CartPoleWithoutCamera`.
+
+    Example:
+        >>> vector_observation(np.array([0.0, 1.0, 0.0, 2.0]), 1)
+        {'motion': array([1., 2.], dtype=float32), 'previous_action': np.int64(1)}
+    """
+    state = np.asarray(state, dtype=np.float32)
+    return {
         "motion": state[[1, 3]],
         # An int64 scalar: the dtype of Discrete(2), which Gymnasium's checker asks for.
         "previous_action": np.int64(previous_action),
@@ -420,8 +434,7 @@ class CartPoleWithoutCamera(CartPoleWithCamera):
 
     def observation(self, state: np.ndarray) -> dict[str, Any]:
         """The velocities and the previous action for CartPole's ``state`` (no image drawn)."""
-        state = np.asarray(state, dtype=np.float32)
-        return {"motion": state[[1, 3]], "previous_action": np.int64(self.previous_action)}
+        return vector_observation(state, self.previous_action)
 
 
 def register_env() -> None:

@@ -28,11 +28,11 @@ from ray.rllib.core.rl_module.rl_module import RLModule
 from course_utils.envs import ENV_ID
 from course_utils.models import DictPPOCatalog, configure_model
 from course_utils.training import (
-    COURSE_ENVS,
     TrainingResult,
     fast_mode,
     module_of_config,
     observation_space,
+    register_course_env,
     train,
 )
 
@@ -196,7 +196,7 @@ def build_ppo_config(settings: PPOSettings) -> PPOConfig:
     :func:`~course_utils.models.configure_model` (``RLModuleSpec(catalog_class=
     DictPPOCatalog)`` and the model config).
     """
-    COURSE_ENVS.get(settings.env_id, lambda: None)()
+    register_course_env(settings.env_id)
     config = (
         PPOConfig()
         .environment(settings.env_id)

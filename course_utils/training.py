@@ -399,6 +399,17 @@ COURSE_ENVS: dict[str, Callable[[], None]] = {
 """The course's env ids and the function that registers each one's creator with RLlib."""
 
 
+def register_course_env(env_id: str) -> None:
+    """Registers ``env_id``'s creator with RLlib if it is one of :data:`COURSE_ENVS`.
+
+    Any other id is one RLlib makes with ``gym.make``, so it must be registered with
+    Gymnasium in every process that samples (with ``num_env_runners=0``, only this one).
+    """
+    register = COURSE_ENVS.get(env_id)
+    if register is not None:
+        register()
+
+
 def observation_space(env_id: str) -> gym.Space:
     """The observation space of the Gymnasium env ``env_id`` (made once, then closed)."""
     env = gym.make(env_id)
@@ -409,13 +420,9 @@ def observation_space(env_id: str) -> gym.Space:
 
 
 def build_config(settings: DQNSettings) -> DQNConfig:
-    """Turns :class:`DQNSettings` into RLlib's ``DQNConfig`` for ``settings.env_id``.
-
-    The course's envs are registered with RLlib (:data:`COURSE_ENVS`); any other id is one
-    RLlib makes with ``gym.make``, so it must be registered with Gymnasium in every process
-    that samples (with ``num_env_runners=0``, only this one).
-    """
-    COURSE_ENVS.get(settings.env_id, lambda: None)()
+    """Turns :class:`DQNSettings` into RLlib's ``DQNConfig`` for ``settings.env_id``
+    (registered with RLlib by :func:`register_course_env` if it is one of the course's)."""
+    register_course_env(settings.env_id)
     replay_type = (
         "PrioritizedEpisodeReplayBuffer" if settings.prioritized_replay else "EpisodeReplayBuffer"
     )
