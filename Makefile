@@ -6,8 +6,6 @@ VENV := .venv
 BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 LAB_PORT ?= 8888
-# Jupyter refuses to run as root unless told; root is usual in containers and CI machines.
-LAB_ARGS ?= $(if $(filter 0,$(shell id -u)),--allow-root)
 
 WHEELHOUSE ?= wheelhouse
 # The fresh venv `make test-offline` installs into from the wheelhouse (removed afterwards).
@@ -24,18 +22,18 @@ $(INSTALLED): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 	touch $(INSTALLED)
 
-## Open the course in JupyterLab (notebooks/ and solutions/ in the file browser).
+## Open the course in JupyterLab (notebooks/ and solutions/ in the file browser); the command
+## line's `lab` adds --allow-root when run as root (containers, CI).
 lab: $(INSTALLED)
-	$(BIN)/jupyter lab --notebook-dir=. --port=$(LAB_PORT) --ServerApp.open_browser=False $(LAB_ARGS)
+	$(BIN)/python -m course_utils lab --port $(LAB_PORT)
 
 ## Lint, format check, docstring examples, unit tests, the learning test and every notebook
 ## (fast mode). pytest collects course_utils/ (its >>> examples), tests/, notebooks/ and
 ## solutions/, and runs the notebooks with nbval (--nbval-lax, one fresh kernel of this venv
-## per notebook): see pyproject.toml.
+## per notebook): see pyproject.toml. The command line's `test` runs ruff check, ruff format
+## --check, then pytest with COURSE_FAST=1.
 test: $(INSTALLED)
-	$(BIN)/ruff check .
-	$(BIN)/ruff format --check .
-	COURSE_FAST=1 $(BIN)/python -m pytest
+	$(BIN)/python -m course_utils test
 
 ## The course in a real browser: JupyterLab on a copy of the course, every student notebook
 ## run with "Restart Kernel and Run All Cells" (fast mode) in headless Chromium (Debian's

@@ -25,11 +25,13 @@ dependencies:
       - ipython==9.19.1
       - ipywidgets==8.1.9
       - psutil==7.2.2
+      - scipy==1.17.1
+      - dm-tree==0.1.10
+      - packaging==26.4
       - pytest==9.2.0
       - nbval==0.11.0
       - ruff==0.17.7
       - nbformat==5.11.1
       - jupyter-client==8.10.0
-      - packaging==26.4
       - pyyaml==6.0.4
       - playwright==1.66.0

@@ -2,7 +2,8 @@
 
 For each configuration and seed, one run after another in this process, with the course's
 default DQN settings (``DQNSettings``) and the same env-step budget; a run stops early at the
-first greedy evaluation (20 episodes, every 1,000 env steps) whose mean return is >= 475.
+first greedy evaluation (20 episodes, every 1,000 env steps) whose mean return reaches the
+env's ``reward_threshold`` (475, CartPole-v1's).
 The measure is env steps, which do not depend on the machine's load: a seed's run is
 deterministic (the replay buffer is seeded too).
 

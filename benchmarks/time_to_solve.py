@@ -1,9 +1,10 @@
-"""Time to solve the dict CartPole: wall seconds until a greedy evaluation reaches 475.
+"""Time to solve the dict CartPole: wall seconds until a greedy evaluation reaches its bar.
 
 For each configuration and seed, one run after another in this process: the clock starts
 before ``ray.init`` and stops at the first greedy evaluation (20 episodes, every
 ``eval_every_env_steps`` env steps, the course's cadence unless set; evaluation time counts)
-whose mean return is >= 475, or at the time cap (reported as unsolved, never hidden).
+whose mean return reaches the env's ``reward_threshold`` (CartPole-v1's, 475), or at the
+time cap (reported as unsolved, never hidden).
 
 Configurations:
     dict               the course default (DQNSettings()): the per-key dict encoder, the
@@ -13,11 +14,12 @@ Configurations:
     rllib_tuned        RLlib's own tuned DQN CartPole hyperparameters (its tuned example
                        cartpole_dqn.py) on the dict env, flattened as RLlib teaches
     ppo_dict           PPO with the same dict encoder (course_utils.ppo.PPOSettings, notebook
-                       08); the DQN options do not apply to it, the seed and the measure do
+                       08); the DQN options do not apply to it, the RunSettings ones (the
+                       env, the seed, the measure) do
 
 Every ``DQNSettings`` field the benchmark does not fix itself is an option (``--help`` lists
 them), for trying variants; the fixed ones are the seed (``--seeds``), the model and replay
-(the configuration), and the measure (``--max-steps``, 20 episodes, 475).
+(the configuration), and the measure (``--max-steps``, 20 episodes, the env's threshold).
 
 Each record keeps the run's learning curve too (env steps, wall seconds, greedy and training
 return after every iteration), so notebook 05 draws curves over seeds from the committed
@@ -65,15 +67,9 @@ from course_utils.envs import ENV_ID, register_with_rllib
 from course_utils.models import flatten_observations_connector
 from course_utils.ppo import PPOSettings, build_ppo_algo
 from course_utils.ray_session import ray_session
-from course_utils.training import (
-    DQNSettings,
-    TrainingResult,
-    add_settings_arguments,
-    build_algo,
-    seed_replay_buffer,
-    settings_from_args,
-    train,
-)
+from course_utils.run import TrainingResult, train_loop
+from course_utils.settings import RunSettings, add_settings_arguments, settings_from_args
+from course_utils.training import FAST_DQN, DQNSettings, build_algo, seed_replay_buffer
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -84,7 +80,6 @@ RESULTS_FORMAT = "time-to-solve/v2"
 CURVE_COLUMNS = ("env_steps", "time_s", "eval_return_mean", "episode_return_mean")
 """History columns a record keeps as its learning curve, one list per column."""
 
-SOLVED_RETURN = 475.0
 EVAL_EPISODES = 20
 FIXED_FIELDS = (
     "seed",
@@ -154,17 +149,10 @@ def build_rllib_tuned(settings: DQNSettings) -> Algorithm:
 
 def ppo_settings(settings: DQNSettings) -> PPOSettings:
     """The PPO run measured like a DQN run: PPO's defaults with the benchmark's env, seed and
-    measure (budget, evaluation cadence and episodes, target) taken from ``settings``."""
-    carried = (
-        "env_id",
-        "seed",
-        "max_env_steps",
-        "eval_every_env_steps",
-        "eval_episodes",
-        "target_return",
-        "torch_threads",
-    )
-    return PPOSettings(**{name: getattr(settings, name) for name in carried})
+    measure (budget, evaluation cadence and episodes, target), the
+    :class:`~course_utils.settings.RunSettings` fields, taken from ``settings``."""
+    shared = [field.name for field in dataclasses.fields(RunSettings)]
+    return PPOSettings(**{name: getattr(settings, name) for name in shared})
 
 
 @dataclasses.dataclass
@@ -206,8 +194,8 @@ def train_configuration(
     settings = dataclasses.replace(settings, **configuration.overrides)
     if configuration.settings is not None:
         settings = configuration.settings(settings)
-    return train(
-        settings, algo=configuration.build(settings), progress=False, on_iteration=on_iteration
+    return train_loop(
+        configuration.build(settings), settings, progress=False, on_iteration=on_iteration
     )
 
 
@@ -393,7 +381,7 @@ def dump_results(content: dict) -> str:
 
 
 def _stop_at_cap(start: float, cap_s: float) -> None:
-    """Ends a run at the time cap the way Ctrl-C would (train() stops cleanly on it)."""
+    """Ends a run at the time cap the way Ctrl-C would (train_loop() stops cleanly on it)."""
     if time.perf_counter() - start > cap_s:
         raise KeyboardInterrupt
 
@@ -437,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --json: keep the file's records of configuration and seed pairs not run now",
     )
     parser.add_argument("--note", help="a remark stored with the session, e.g. the machine's load")
-    add_settings_arguments(parser, exclude=FIXED_FIELDS)
+    add_settings_arguments(parser, DQNSettings, exclude=FIXED_FIELDS, fast_overrides=FAST_DQN)
     return parser
 
 
@@ -453,9 +441,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error("--merge needs --json FILE naming an existing results file")
     session = session_info(argv, note=args.note)
     settings = dataclasses.replace(
-        settings_from_args(args, parser),
+        settings_from_args(DQNSettings, args, parser, FAST_DQN),
         eval_episodes=EVAL_EPISODES,
-        target_return=SOLVED_RETURN,
+        target_return=None,  # the env's reward_threshold
         max_env_steps=args.max_steps,
     )
     records = []

@@ -75,8 +75,8 @@ def build_parser(*, train_settings: bool = True) -> argparse.ArgumentParser:
     Args:
         train_settings: Give ``train`` and ``tune`` their ``--fast`` and one option per
             ``DQNSettings`` field (``tune`` all but ``seed``, which its ``--seeds`` sweeps).
-            They come from ``course_utils.training``, which imports Ray, so :func:`main` adds
-            them only for those commands: ``evaluate`` must run without Ray.
+            ``DQNSettings`` is in ``course_utils.training``, which imports Ray, so :func:`main`
+            adds them only for those commands: ``evaluate`` must run without Ray.
     """
     parser = argparse.ArgumentParser(
         prog="python -m course_utils", description=__doc__.split("\n")[0]
@@ -126,13 +126,14 @@ def build_parser(*, train_settings: bool = True) -> argparse.ArgumentParser:
     tune.add_argument("--quiet", action="store_true", help="no Tune progress tables")
     add_address_argument(tune)
     if train_settings:
-        from course_utils.training import FAST_ENV_VAR, add_settings_arguments
+        from course_utils.settings import FAST_ENV_VAR, add_settings_arguments
+        from course_utils.training import FAST_DQN, DQNSettings
 
         for command, exclude in ((train, ()), (tune, ("seed",))):
             command.add_argument(
                 "--fast", action="store_true", help=f"fast-mode budgets (as {FAST_ENV_VAR}=1)"
             )
-            add_settings_arguments(command, exclude=exclude)
+            add_settings_arguments(command, DQNSettings, exclude=exclude, fast_overrides=FAST_DQN)
 
     evaluate = commands.add_parser("evaluate", help="greedy episodes of an exported policy")
     evaluate.add_argument("--policy", type=Path, required=True, help="a policy.pt from train")
@@ -168,23 +169,27 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     import gymnasium as gym
 
     from course_utils import training
-    from course_utils.evaluation import export_policy, load_policy, run_greedy_episodes
+    from course_utils.deployment import export_policy, load_policy
+    from course_utils.envs import observation_space
+    from course_utils.evaluation import run_greedy_episodes
     from course_utils.plotting import plot_learning_curve
     from course_utils.ray_session import ray_session
     from course_utils.rendering import record_episode, save_gif
+    from course_utils.run import SETTINGS_FILE, summary_line
+    from course_utils.settings import FAST_ENV_VAR, setting_values, settings_from_args
 
     if args.fast:
-        os.environ[training.FAST_ENV_VAR] = "1"
+        os.environ[FAST_ENV_VAR] = "1"
     if args.resume is not None:
-        given = sorted(training.setting_values(vars(args)))
+        given = sorted(setting_values(training.DQNSettings, vars(args)))
         if given or args.fast:
             parser.error(
                 f"--resume continues a run with the settings it started with "
-                f"({args.resume / training.SETTINGS_FILE}); drop {given or ['--fast']}."
+                f"({args.resume / SETTINGS_FILE}); drop {given or ['--fast']}."
             )
         out: Path = args.resume
     else:
-        settings = training.settings_from_args(args, parser)
+        settings = settings_from_args(training.DQNSettings, args, parser, training.FAST_DQN)
         out = args.out
     with ray_session(address=args.address):
         if args.resume is not None:
@@ -195,10 +200,10 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         policy_path = export_policy(
             result.algo.get_module(),
             out / "policy.pt",
-            observation_space=training.observation_space(settings.env_id),
+            observation_space=observation_space(settings.env_id),
         )
         result.algo.stop()
-    plot_learning_curve(result.history, target=settings.target_return).savefig(
+    plot_learning_curve(result.history, target=settings.target()).savefig(
         out / "learning_curve.png", dpi=100
     )
     policy = load_policy(policy_path)
@@ -210,7 +215,7 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         policy, episodes=FINAL_EVAL_EPISODES, seed=FINAL_EVAL_SEED, env_id=settings.env_id
     )
     if args.quiet:  # Otherwise train() has printed this line under its progress bar.
-        print(training.summary_line(result))
+        print(summary_line(result))
     print(
         f"Wrote {out}/: settings.json, checkpoint/, history.csv, policy.pt, learning_curve.png, "
         "agent.gif"
@@ -229,13 +234,14 @@ def sweep_values(
     """
     from typing import get_type_hints
 
-    from course_utils.training import DQNSettings, setting_values
+    from course_utils.settings import setting_values
+    from course_utils.training import DQNSettings
     from course_utils.tuning import DEFAULT_SETTING, DEFAULT_VALUES, SWEEPABLE
 
     setting = args.setting
     if setting not in SWEEPABLE:
         parser.error(f"--setting {setting}: cannot be swept; choose one of {sorted(SWEEPABLE)}")
-    if setting in setting_values(vars(args)):
+    if setting in setting_values(DQNSettings, vars(args)):
         parser.error(f"--{setting.replace('_', '-')} and --setting {setting}: give one of them")
     if args.values is None:
         if setting != DEFAULT_SETTING:
@@ -253,15 +259,17 @@ def sweep_values(
 
 def command_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """Runs the sweep, writes its table, evaluates the best trial's checkpoint."""
-    from course_utils import training, tuning
+    from course_utils import tuning
     from course_utils.evaluation import evaluate_module
     from course_utils.ray_session import ray_session
+    from course_utils.settings import FAST_ENV_VAR, setting_values
+    from course_utils.training import DQNSettings
 
     if args.fast:
-        os.environ[training.FAST_ENV_VAR] = "1"
+        os.environ[FAST_ENV_VAR] = "1"
     setting, values = sweep_values(args, parser)
     try:
-        settings = tuning.sweep_settings(**training.setting_values(vars(args)))
+        settings = tuning.sweep_settings(**setting_values(DQNSettings, vars(args)))
     except ValueError as error:
         parser.error(str(error))
     if len(set(args.seeds)) != len(args.seeds):
@@ -277,7 +285,7 @@ def command_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
             max_concurrent_trials=args.max_concurrent_trials,
             quiet=args.quiet,
         )
-    table = tuning.results_table(grid, setting, target=settings.target_return)
+    table = tuning.results_table(grid, setting, target=settings.target())
     table.to_csv(out / "results.csv", index=False)
     print(table.to_string(index=False))
     best = grid.get_best_result()
@@ -295,7 +303,8 @@ def command_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
 
 def command_evaluate(args: argparse.Namespace) -> int:
     """Greedy evaluation of an exported policy file, without Ray."""
-    from course_utils.evaluation import load_policy, run_greedy_episodes
+    from course_utils.deployment import load_policy
+    from course_utils.evaluation import run_greedy_episodes
 
     policy = load_policy(args.policy)
     print_evaluation(run_greedy_episodes(policy, episodes=args.episodes, seed=args.seed))
@@ -312,17 +321,18 @@ def command_doctor(args: argparse.Namespace) -> int:
 
 
 def lab_command(port: int) -> list[str]:
-    """``make lab``'s command with this Python: JupyterLab on the current folder."""
+    """JupyterLab on the current folder with this Python (``make lab`` runs ``lab``)."""
     command = [sys.executable, "-m", "jupyterlab", "--notebook-dir=.", f"--port={port}"]
     command.append("--ServerApp.open_browser=False")
-    # As the Makefile: Jupyter refuses to run as root (containers, CI) unless told.
+    # Jupyter refuses to run as root (containers, CI) unless told.
     if getattr(os, "geteuid", lambda: None)() == 0:
         command.append("--allow-root")
     return command
 
 
 def suite_commands() -> list[list[str]]:
-    """``make test``'s commands with this Python (pytest gets ``COURSE_FAST=1``)."""
+    """The suite's commands with this Python (``make test`` runs ``test``, which gives
+    pytest ``COURSE_FAST=1``)."""
     return [
         [sys.executable, "-m", "ruff", "check", "."],
         [sys.executable, "-m", "ruff", "format", "--check", "."],
@@ -362,7 +372,7 @@ def run_commands(commands: list[list[str]], *, dry_run: bool, env: dict | None =
 
 
 def command_lab(args: argparse.Namespace) -> int:
-    """Starts JupyterLab as ``make lab`` does; returns when it stops (Ctrl-C)."""
+    """Starts JupyterLab (``make lab`` calls this); returns when it stops (Ctrl-C)."""
     try:
         return run_commands([lab_command(args.port)], dry_run=args.dry_run)
     except KeyboardInterrupt:  # Ctrl-C stops JupyterLab; no traceback for it.
@@ -370,8 +380,8 @@ def command_lab(args: argparse.Namespace) -> int:
 
 
 def command_test(args: argparse.Namespace) -> int:
-    """Runs ruff and pytest (fast mode) as ``make test`` does; non-zero if one fails."""
-    from course_utils.training import FAST_ENV_VAR
+    """Runs ruff and pytest in fast mode (``make test`` calls this); non-zero if one fails."""
+    from course_utils.settings import FAST_ENV_VAR
 
     env = {**os.environ, FAST_ENV_VAR: "1"}
     return run_commands(suite_commands(), dry_run=args.dry_run, env=env)

@@ -1,6 +1,6 @@
 """Honest numbers from evaluations and training runs: intervals, tests, areas under curves.
 
-Notebook 05 judges agents and configurations with these:
+Notebook 05 judges agents and configurations with these (notebook 08 its PPO runs):
 
 - :func:`bootstrap_ci`: a percentile-bootstrap confidence interval of a statistic of one
   sample (the returns of an agent's evaluation episodes, or one result per training seed);
@@ -11,16 +11,18 @@ Notebook 05 judges agents and configurations with these:
   group's runs tend to come first.
 - :func:`area_under_curve`: a run's greedy return averaged over a budget of env steps, one
   number for "how good, how early".
-- :func:`load_benchmark`: ``benchmarks/results.json`` (``benchmarks/time_to_solve.py``'s
-  records, with their learning curves and when and where they were measured) as tables.
+- :func:`load_benchmark`: a results file of ``benchmarks/time_to_solve.py`` (the committed
+  ``benchmarks/results.json``: its records, with their learning curves and when and where
+  they were measured) as tables. The notebooks pass ``Path("../benchmarks/results.json")``.
 
-Nothing here imports Ray.
+The resampling and the tests are scipy's (``scipy.stats.bootstrap``, ``permutation_test``,
+``mannwhitneyu``); notebook 05 has the learner write a bootstrap by hand and checks it against
+:func:`bootstrap_ci`. Nothing here imports Ray.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import json
 import math
 from collections.abc import Callable, Sequence
@@ -29,9 +31,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-
-BENCHMARK_RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results.json"
-"""The committed results of ``benchmarks/time_to_solve.py`` (``--json``)."""
+import scipy.stats
 
 BENCHMARK_FORMAT = "time-to-solve/v2"
 """The results file format :func:`load_benchmark` reads (the benchmark's ``RESULTS_FORMAT``)."""
@@ -73,12 +73,17 @@ def _shown(value: float) -> str:
     return f"{value:,.0f}" if abs(value) >= 1000 else f"{value:.4g}"
 
 
-def _sample(values: Any, name: str = "values") -> np.ndarray:
-    """``values`` as a 1-D float array of at least one finite number, else a clear error."""
+def _sample(values: Any, name: str = "values", *, minimum: int = 1) -> np.ndarray:
+    """``values`` as a 1-D float array of at least ``minimum`` finite numbers, else an error."""
     array = np.asarray(values, dtype=float)
     if array.ndim != 1 or array.size == 0:
         raise ValueError(
             f"{name} must be a non-empty 1-D sequence of numbers, got shape {array.shape}."
+        )
+    if array.size < minimum:
+        raise ValueError(
+            f"{name} holds {array.size} number; a bootstrap needs at least {minimum} (every "
+            "resample of one value is that value). Fix: evaluate more episodes or seeds."
         )
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} holds NaN or infinite numbers: {array.tolist()}.")
@@ -92,10 +97,30 @@ def _check_confidence(confidence: float, resamples: int) -> None:
         raise ValueError(f"resamples must be at least 100, got {resamples!r}.")
 
 
-def _percentile_interval(estimate: float, replicates: np.ndarray, confidence: float) -> Interval:
-    tail = 100 * (1 - confidence) / 2
-    low, high = np.percentile(replicates, [tail, 100 - tail])
-    return Interval(float(estimate), float(low), float(high), confidence)
+def _percentile_bootstrap(
+    samples: tuple[np.ndarray, ...],
+    statistic: Callable[..., Any],
+    *,
+    confidence: float,
+    resamples: int,
+    seed: int,
+) -> Interval:
+    """``scipy.stats.bootstrap``'s percentile interval, each sample resampled on its own.
+
+    ``statistic`` reduces its samples along ``axis``, as scipy calls it (with ``axis=-1``).
+    """
+    result = scipy.stats.bootstrap(
+        samples,
+        statistic,
+        n_resamples=resamples,
+        vectorized=True,
+        axis=-1,
+        confidence_level=confidence,
+        method="percentile",
+        rng=seed,
+    )
+    low, high = result.confidence_interval
+    return Interval(float(statistic(*samples, axis=-1)), float(low), float(high), confidence)
 
 
 def bootstrap_ci(
@@ -106,36 +131,38 @@ def bootstrap_ci(
     resamples: int = 10_000,
     seed: int = 0,
 ) -> Interval:
-    """Percentile-bootstrap confidence interval of ``statistic(values)``.
+    """Percentile-bootstrap confidence interval of ``statistic(values)`` (scipy's).
 
-    Draws ``resamples`` samples of ``len(values)`` values *with replacement* from ``values``,
-    computes the statistic on each, and returns the middle ``confidence`` share of those
-    replicates. The interval is about the population the values came from (more episodes from
-    the same start-state distribution; more training runs with other seeds), not about the
-    values themselves. With very few values (5 seeds, say) it is too narrow rather than too
-    wide: a resample never holds a value outside the ones observed.
+    ``scipy.stats.bootstrap(method="percentile")`` draws ``resamples`` samples of
+    ``len(values)`` values *with replacement* from ``values``, computes the statistic on
+    each, and returns the middle ``confidence`` share of those replicates. The interval is
+    about the population the values came from (more episodes from the same start-state
+    distribution; more training runs with other seeds), not about the values themselves.
+    With very few values (5 seeds, say) it is too narrow rather than too wide: a resample
+    never holds a value outside the ones observed.
 
     Args:
-        values: One number per independent unit: an episode's return, a seed's result.
-        statistic: Reduces a 2-D array along ``axis=-1``, as ``np.mean`` and ``np.median`` do.
+        values: One number per independent unit: an episode's return, a seed's result; at
+            least two.
+        statistic: Reduces an array along ``axis=-1``, as ``np.mean`` and ``np.median`` do.
         confidence: Nominal coverage, e.g. 0.95 for the 2.5th to 97.5th percentile.
         resamples: Bootstrap replicates; 10,000 keeps the percentiles stable to a few %.
         seed: Seed of the resampling, so the interval is reproducible.
 
     Raises:
-        ValueError: If ``values`` is empty or not finite, or ``confidence`` is not in (0, 1).
+        ValueError: If ``values`` holds fewer than two numbers or is not finite, or
+            ``confidence`` is not in (0, 1).
 
     Example:
         >>> interval = bootstrap_ci([500.0, 500.0, 480.0, 500.0, 310.0])
         >>> interval.estimate, interval.low <= interval.estimate <= interval.high
         (458.0, True)
     """
-    sample = _sample(values)
+    sample = _sample(values, minimum=2)
     _check_confidence(confidence, resamples)
-    rng = np.random.default_rng(seed)
-    resampled = rng.choice(sample, size=(resamples, sample.size), replace=True)
-    replicates = np.asarray(statistic(resampled, axis=-1), dtype=float)
-    return _percentile_interval(float(statistic(sample)), replicates, confidence)
+    return _percentile_bootstrap(
+        (sample,), statistic, confidence=confidence, resamples=resamples, seed=seed
+    )
 
 
 def bootstrap_ci_two(
@@ -150,38 +177,43 @@ def bootstrap_ci_two(
     """Percentile-bootstrap interval of a statistic comparing two independent samples.
 
     Each sample is resampled on its own (the two groups of runs share nothing but their seed
-    numbers), e.g. ``statistic=lambda a, b: np.median(a, axis=-1) / np.median(b, axis=-1)``
-    for the ratio of the medians.
+    numbers; ``scipy.stats.bootstrap`` with ``paired=False``), e.g.
+    ``statistic=lambda a, b: np.median(a, axis=-1) / np.median(b, axis=-1)`` for the ratio
+    of the medians.
 
     Args:
-        first: The first group's values, one per run.
-        second: The second group's values, one per run.
-        statistic: Takes two arrays of shape ``(resamples, n)`` (or 1-D, for the estimate) and
-            reduces along the last axis.
+        first: The first group's values, one per run; at least two.
+        second: The second group's values, one per run; at least two.
+        statistic: Takes two arrays of resampled values (or the 1-D samples, for the estimate)
+            and reduces along the last axis.
         confidence: Nominal coverage.
         resamples: Bootstrap replicates.
         seed: Seed of the resampling.
 
     Raises:
-        ValueError: If a sample is empty or not finite, or ``confidence`` is not in (0, 1).
+        ValueError: If a sample holds fewer than two numbers or is not finite, or
+            ``confidence`` is not in (0, 1).
     """
-    a, b = _sample(first, "first"), _sample(second, "second")
+    a, b = _sample(first, "first", minimum=2), _sample(second, "second", minimum=2)
     _check_confidence(confidence, resamples)
-    rng = np.random.default_rng(seed)
-    resampled_a = rng.choice(a, size=(resamples, a.size), replace=True)
-    resampled_b = rng.choice(b, size=(resamples, b.size), replace=True)
-    replicates = np.asarray(statistic(resampled_a, resampled_b), dtype=float)
-    return _percentile_interval(float(statistic(a, b)), replicates, confidence)
+    return _percentile_bootstrap(
+        (a, b),
+        lambda x, y, axis: statistic(x, y),  # It reduces the last axis, which scipy asks for.
+        confidence=confidence,
+        resamples=resamples,
+        seed=seed,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
 class PermutationTest:
-    """The result of :func:`permutation_test`.
+    """The result of :func:`permutation_test` or :func:`rank_test`.
 
     Attributes:
         difference: ``statistic(first) - statistic(second)`` on the data.
-        p_value: Share of label reassignments whose difference is at least as large in size
-            (two-sided), the observed one included.
+        p_value: Two-sided: twice the smaller of the two one-sided p-values (at most 1), each
+            the share of label reassignments whose difference is at least as far out on that
+            side, the observed one included.
         splits: How many reassignments were compared.
         exact: Whether every reassignment was enumerated (else a random sample of them).
     """
@@ -204,13 +236,14 @@ def permutation_test(
 
     If the label ("dict" or "flat", say) made no difference, every way of splitting the pooled
     values into groups of the same sizes would be as likely as the observed one. The p-value
-    is the share of splits whose difference is at least as extreme. With 5 and 5 runs there
-    are only 252 splits, all enumerated, so the smallest p-value possible is 2/252 (0.008).
+    (``scipy.stats.permutation_test``) says how rarely a split gives a difference at least as
+    extreme. With 5 and 5 runs there are only 252 splits, all enumerated, so the smallest
+    p-value possible is 2/252 (0.008).
 
     Args:
         first: The first group's values.
         second: The second group's values.
-        statistic: Reduces a 2-D array along ``axis=-1`` (``np.median``, ``np.mean``).
+        statistic: Reduces an array along ``axis=-1`` (``np.median``, ``np.mean``).
         samples: Random splits to draw when there are more than
             :data:`EXACT_PERMUTATION_LIMIT`.
         seed: Seed of the random splits (not used when exact).
@@ -223,38 +256,33 @@ def permutation_test(
         0.1
     """
     a, b = _sample(first, "first"), _sample(second, "second")
-    pooled = np.concatenate([a, b])
-    observed = float(statistic(a) - statistic(b))
-    total = math.comb(pooled.size, a.size)
-    if total <= EXACT_PERMUTATION_LIMIT:
-        masks = np.zeros((total, pooled.size), dtype=bool)
-        for row, chosen in enumerate(itertools.combinations(range(pooled.size), a.size)):
-            masks[row, list(chosen)] = True
-        exact = True
-    else:
-        rng = np.random.default_rng(seed)
-        order = np.argsort(rng.random((samples, pooled.size)), axis=1)
-        masks = np.zeros((samples, pooled.size), dtype=bool)
-        np.put_along_axis(masks, order[:, : a.size], True, axis=1)
-        exact = False
-    group_a = pooled[np.nonzero(masks)[1]].reshape(len(masks), a.size)
-    group_b = pooled[np.nonzero(~masks)[1]].reshape(len(masks), b.size)
-    differences = np.asarray(statistic(group_a, axis=-1) - statistic(group_b, axis=-1))
-    # A tolerance, so a split that ties with the observed one counts despite rounding.
-    extreme = np.abs(differences) >= abs(observed) - 1e-9 * max(1.0, abs(observed))
-    return PermutationTest(observed, float(extreme.mean()), len(masks), exact)
+    splits = math.comb(a.size + b.size, a.size)
+    exact = splits <= EXACT_PERMUTATION_LIMIT
+    result = scipy.stats.permutation_test(
+        (a, b),
+        lambda x, y, axis: statistic(x, axis=axis) - statistic(y, axis=axis),
+        permutation_type="independent",
+        vectorized=True,
+        axis=-1,
+        n_resamples=np.inf if exact else samples,
+        rng=seed,
+    )
+    compared = splits if exact else samples
+    return PermutationTest(float(result.statistic), float(result.pvalue), compared, exact)
 
 
 def rank_test(
     first: Sequence[float] | np.ndarray, second: Sequence[float] | np.ndarray
 ) -> PermutationTest:
-    """Two-sided exact rank test (Mann-Whitney): do one group's values tend to be smaller?
+    """Two-sided exact rank test (``scipy.stats.mannwhitneyu``): do one group's values tend to
+    be smaller?
 
-    :func:`permutation_test` of the mean rank, the values replaced by their ranks in the
-    pooled sample (ties share their average rank). It ignores by how much the values differ,
-    so one extreme run cannot dominate it. Its ``difference`` is the first group's mean rank
-    minus the second's. With 5 and 5 runs, complete separation (every run of one group below
-    every run of the other) gives the smallest p-value possible, 2/252 (0.008).
+    The values are replaced by their ranks in the pooled sample (ties share their average
+    rank), so the test ignores by how much the values differ and one extreme run cannot
+    dominate it. The p-value is the exact Mann-Whitney test's (``method="exact"``, which
+    makes no correction for ties); the ``difference`` is the first group's mean rank minus
+    the second's. With 5 and 5 runs, complete separation (every run of one group below every
+    run of the other) gives the smallest p-value possible, 2/252 (0.008).
 
     Raises:
         ValueError: If a group is empty or not finite.
@@ -264,8 +292,12 @@ def rank_test(
         0.0079
     """
     a, b = _sample(first, "first"), _sample(second, "second")
-    ranks = pd.Series(np.concatenate([a, b])).rank(method="average").to_numpy()
-    return permutation_test(ranks[: a.size], ranks[a.size :], statistic=np.mean)
+    ranks = scipy.stats.rankdata(np.concatenate([a, b]))
+    difference = float(ranks[: a.size].mean() - ranks[a.size :].mean())
+    result = scipy.stats.mannwhitneyu(a, b, alternative="two-sided", method="exact")
+    return PermutationTest(
+        difference, float(result.pvalue), math.comb(a.size + b.size, a.size), True
+    )
 
 
 def area_under_curve(
@@ -376,8 +408,12 @@ class BenchmarkResults:
         return self.sessions[keys[0]]
 
 
-def load_benchmark(path: str | Path = BENCHMARK_RESULTS) -> BenchmarkResults:
+def load_benchmark(path: str | Path) -> BenchmarkResults:
     """Reads a results file of ``benchmarks/time_to_solve.py --json``.
+
+    Args:
+        path: The file, e.g. ``Path("../benchmarks/results.json")`` from a notebook: the
+            committed results are in the repository, not in the installed package.
 
     Raises:
         FileNotFoundError: If there is no such file.

@@ -22,17 +22,19 @@ from gymnasium import spaces
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 
 from course_utils.envs import (
+    CAMERA_ENV_ID,
     CART_X_THRESHOLD,
     MAX_EPISODE_STEPS,
+    NO_CAMERA_ENV_ID,
+    REWARD_THRESHOLD,
     CartPoleWithDict,
 )
 
-ENV_ID = "CartPoleWithCamera-v1"
-"""Gymnasium id of the camera CartPole, with CartPole-v1's 500-step limit."""
-
-NO_CAMERA_ENV_ID = "CartPoleWithoutCamera-v1"
-"""Gymnasium id of :class:`CartPoleWithoutCamera`, the same env without its ``"camera"`` key
-(notebook 07's ablation), with the same 500-step limit."""
+ENV_ID = CAMERA_ENV_ID
+"""Gymnasium id of the camera CartPole (``CartPoleWithCamera-v1``, defined with the course's
+other ids in :mod:`course_utils.envs`), with CartPole-v1's 500-step limit. The same module
+defines :data:`NO_CAMERA_ENV_ID` (``CartPoleWithoutCamera-v1``), the id of
+:class:`CartPoleWithoutCamera`, which this module registers too."""
 
 CAMERA_SIZE = 32
 """Height and width of the camera image in pixels. 32 rather than 48: a 2-vector and a
@@ -449,7 +451,7 @@ def register_env() -> None:
                 id=env_id,
                 entry_point=f"course_utils.camera_env:{env_class.__name__}",
                 max_episode_steps=MAX_EPISODE_STEPS,
-                reward_threshold=475.0,
+                reward_threshold=REWARD_THRESHOLD,
             )
 
 

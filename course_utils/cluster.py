@@ -40,10 +40,12 @@ from pathlib import Path
 
 import psutil
 
-CLUSTER_NUM_CPUS = 2
-"""CPUs the head node offers: the course's 2-core laptop."""
+from course_utils.ray_session import DEFAULT_NUM_CPUS, DEFAULT_OBJECT_STORE_BYTES
 
-CLUSTER_OBJECT_STORE_BYTES = 100 * 1024**2
+CLUSTER_NUM_CPUS = DEFAULT_NUM_CPUS
+"""CPUs the head node offers: the course's 2-core laptop, as a local ``ray_session``."""
+
+CLUSTER_OBJECT_STORE_BYTES = DEFAULT_OBJECT_STORE_BYTES // 2
 """100 MiB of object store, above Ray's 75 MiB minimum and half of ``ray_session``'s local
 default, so a session on the cluster shows the cluster's size, not its own."""
 

@@ -1,25 +1,539 @@
-"""The exported policy inside an application: its latency per call.
+"""The deployment runtime: a trained module as a plain PyTorch file, loaded and run without Ray.
 
-:func:`course_utils.evaluation.load_policy` gives a :class:`~course_utils.evaluation.TorchPolicy`
-that runs on PyTorch alone and checks every observation before acting (a wrong one raises
-:class:`~course_utils.evaluation.ObservationError`). What an application still wants to know
-is what a call costs: :func:`measure_latency` times a policy per call, on a batch from
-:func:`example_batch`.
+- :func:`export_policy` writes a module's greedy network (:class:`~course_utils.evaluation.
+  GreedyNetwork`: DQN's Q-values or PPO's ``action_dist_inputs``) as a ``torch.export``
+  program with metadata, :data:`POLICY_FORMAT`. It takes each key in the dtype RLlib hands
+  the module (a uint8 image as uint8, a ``Discrete`` as int64, floats as float32;
+  :func:`network_dtype`).
+- :func:`load_policy` reads it with torch alone and gives a :class:`TorchPolicy`, which checks
+  keys, shapes, dtypes, categorical ranges and finite numbers before it acts, refusing a wrong
+  observation with :class:`ObservationError`: the form to ship into an application.
+- :func:`measure_latency` times a policy per call, on a batch from :func:`example_batch`.
 
-Notebook 05 and ``scripts/act_without_ray.py`` use this module, for policies of flat ``Dict``
-spaces (one array per key). It never imports Ray.
+Notebooks 04, 05, 07 and 08, ``python -m course_utils train|evaluate``,
+``scripts/make_pretrained.py`` and ``scripts/act_without_ray.py`` use it. It imports no Ray
+(only :func:`export_policy`, given an RLlib module, runs RLlib code), so a deployed application
+that loads and runs a policy never starts, or even imports, Ray.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
-import time
+import json
+import timeit
+import zipfile
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+import torch
+import tree
+from torch import nn
 
-from course_utils.evaluation import ObservationBatch
+from course_utils.evaluation import SCORES_Q_VALUES, GreedyNetwork, ObservationBatch
+from course_utils.replay import key_name
+
+POLICY_FORMAT = "rllib-dict-obs-course/policy-v1"
+"""Tag written into every exported policy; :func:`load_policy` checks it."""
+
+
+class ObservationError(ValueError):
+    """A wrong observation handed to a :class:`TorchPolicy`, refused before the network runs.
+
+    Every check of :meth:`TorchPolicy.network_inputs` and :meth:`TorchPolicy.act` raises
+    this one type, a missing key included, so an application catches every wrong observation
+    in one ``except ObservationError``. It is a ``ValueError`` only, not a ``KeyError``: the
+    caller passed a wrong argument and looked nothing up (and a ``KeyError`` prints its
+    message in quotes). The message names the key, what it got, what the policy expects, and
+    the fix.
+
+    Example:
+        >>> cart = {"path": ["cart"], "shape": [2], "dtype": "float32", "low": None, "high": None}
+        >>> metadata = {"keys": ["cart"], "shapes": {"cart": [2]}, "scores": "q_values"}
+        >>> metadata["inputs"] = [cart]
+        >>> policy = TorchPolicy(lambda inputs: torch.zeros(1, 2), metadata)
+        >>> try:
+        ...     policy({"cart": np.array([[np.nan, 0.0]])})
+        ... except ObservationError as error:
+        ...     print(str(error).split(". The policy")[0])
+        observations['cart'] holds NaN or infinite numbers in row(s) [0], e.g. [nan, 0.0]
+    """
+
+
+@dataclasses.dataclass(frozen=True)
+class InputSpec:
+    """What an exported policy takes under one observation key (a leaf of a nested dict).
+
+    Attributes:
+        path: The key, and the keys inside a nested ``Dict`` that lead to it.
+        shape: The shape of one observation's value (without the batch axis).
+        dtype: The NumPy dtype the network receives it in: the dtype RLlib hands the
+            RLModule, floats as float32 and integers and booleans unchanged.
+        low: For a categorical key (``Discrete``, ``MultiDiscrete``, ``MultiBinary``), the
+            smallest value allowed (a number, or a nested list per component); else None.
+        high: The largest value allowed, like ``low``.
+    """
+
+    path: tuple[str, ...]
+    shape: tuple[int, ...]
+    dtype: str
+    low: Any
+    high: Any
+
+    @property
+    def name(self) -> str:
+        """How messages name the key, e.g. ``observations['camera']``."""
+        return key_name(self.path, "observations")
+
+    @classmethod
+    def from_metadata(cls, entry: Mapping[str, Any]) -> InputSpec:
+        """The spec as :func:`export_policy` wrote it into the metadata's ``inputs``."""
+        return cls(
+            tuple(entry["path"]), tuple(entry["shape"]), entry["dtype"], entry["low"], entry["high"]
+        )
+
+
+def network_dtype(space: gym.Space) -> np.dtype:
+    """The dtype an RLlib module receives a key of this space in, on the new API stack.
+
+    RLlib stacks the episodes' observations keeping their dtype, then converts with
+    ``convert_to_torch_tensor`` (``ray/rllib/utils/torch_utils.py``), which turns float
+    arrays into float32 (float16 excepted, which the branch then casts to float32: the same
+    values) and leaves integer and boolean arrays as they are.
+
+    Example:
+        >>> network_dtype(gym.spaces.Box(0, 255, (4, 4, 1), np.uint8))
+        dtype('uint8')
+        >>> network_dtype(gym.spaces.Box(-1.0, 1.0, (2,), np.float64))
+        dtype('float32')
+    """
+    dtype = np.dtype(space.dtype)
+    return np.dtype(np.float32) if np.issubdtype(dtype, np.floating) else dtype
+
+
+def input_specs(observation_space: gym.spaces.Dict, path: tuple[str, ...] = ()) -> dict[str, Any]:
+    """One :class:`InputSpec` per (possibly nested) key of a ``Dict`` space, nested as it is.
+
+    Raises:
+        ValueError: If a sub-space is none of Box, Discrete, MultiDiscrete, MultiBinary, Dict.
+    """
+    specs: dict[str, Any] = {}
+    for key, space in observation_space.spaces.items():
+        key_path = (*path, key)
+        if isinstance(space, gym.spaces.Dict):
+            specs[key] = input_specs(space, key_path)
+            continue
+        low = high = None
+        if isinstance(space, gym.spaces.Discrete):
+            low, high = int(space.start), int(space.start + space.n - 1)
+        elif isinstance(space, gym.spaces.MultiDiscrete):
+            low, high = space.start.tolist(), (space.start + space.nvec - 1).tolist()
+        elif isinstance(space, gym.spaces.MultiBinary):
+            low, high = 0, 1
+        elif not isinstance(space, gym.spaces.Box):
+            raise ValueError(
+                f"{key_name(key_path, 'observations')} has the space {space}; an exported "
+                "policy takes Box, Discrete, MultiDiscrete, MultiBinary and nested Dict keys."
+            )
+        specs[key] = InputSpec(key_path, tuple(space.shape), network_dtype(space).name, low, high)
+    return specs
+
+
+def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: gym.Space) -> Path:
+    """Writes the module's greedy network as a ``torch.export`` file; needs no Ray to load.
+
+    For a DQN module the network returns Q-values; for a PPO module (notebook 08) its
+    ``action_dist_inputs`` (the metadata's ``scores`` says which); the loaded policy acts by
+    their argmax either way. The program takes each key in the dtype RLlib hands the module
+    (:func:`network_dtype`: a uint8 image as uint8, a ``Discrete`` value as int64, floats as
+    float32), so the conversions inside the network (an image's scaling, a one-hot) run on
+    the same values.
+
+    Args:
+        rl_module: The trained RLlib DQN or PPO module (``algo.get_module()``).
+        path: Output file, conventionally ``policy.pt``.
+        observation_space: The env's ``Dict`` observation space (keys, shapes, dtypes).
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: If the space is not a ``Dict`` or holds a key no policy can take.
+    """
+    if not isinstance(observation_space, gym.spaces.Dict):
+        raise ValueError(
+            f"export_policy needs the env's Dict observation space, got {observation_space}."
+        )
+    specs = input_specs(observation_space)
+    network = GreedyNetwork(
+        copy.deepcopy(rl_module).cpu().eval(), observation_space=observation_space
+    )
+    example = tree.map_structure(
+        lambda spec: torch.zeros((2, *spec.shape), dtype=_torch_dtype(spec)), specs
+    )
+    batch = torch.export.Dim("batch", min=1)
+    dynamic = {"observations": tree.map_structure(lambda spec: {0: batch}, specs)}
+    with torch.no_grad():
+        program = torch.export.export(network, (example,), dynamic_shapes=dynamic)
+    metadata = {
+        "format": POLICY_FORMAT,
+        "keys": list(observation_space.spaces),
+        "shapes": tree.map_structure(lambda spec: list(spec.shape), specs),
+        "flatten": network.flatten,
+        "scores": network.scores,
+        "inputs": [
+            {
+                "path": list(spec.path),
+                "shape": list(spec.shape),
+                "dtype": spec.dtype,
+                "low": spec.low,
+                "high": spec.high,
+            }
+            for spec in tree.flatten(specs)
+        ],
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # A file object, not a path: torch.export names its archives *.pt2 and warns about any
+    # other suffix, while the course's convention (and the CLI's contract) is policy.pt.
+    with path.open("wb") as file:
+        torch.export.save(program, file, extra_files={"metadata.json": json.dumps(metadata)})
+    return path
+
+
+def _torch_dtype(spec: InputSpec) -> torch.dtype:
+    return torch.from_numpy(np.zeros(0, spec.dtype)).dtype
+
+
+def _describe(values: np.ndarray) -> str:
+    return f"an array of shape {values.shape} and dtype {values.dtype}"
+
+
+def _expected(spec: InputSpec, *, batch: bool) -> str:
+    """What a key takes, e.g. ``shape (batch, 2) of float32``."""
+    dims = ", ".join((["batch"] if batch else []) + list(map(str, spec.shape)))
+    return f"shape ({dims}{',' if len(spec.shape) + batch == 1 else ''}) of {spec.dtype}"
+
+
+def _count(spec: InputSpec) -> str:
+    """How many numbers one observation holds under the key, e.g. ``2 numbers``."""
+    size = int(np.prod(spec.shape))
+    return f"{size} number{'s' if size != 1 else ''}"
+
+
+def _numbers(values: Any, spec: InputSpec, *, root: str) -> np.ndarray:
+    """The value as a NumPy array of numbers, or an ObservationError that says what it is.
+
+    ``root`` names the argument as in :func:`_gather`: ``"observations"`` for a batch (the
+    value then has a batch axis), ``"observation"`` for the one observation of ``act``.
+    """
+    name, expected = key_name(spec.path, root), _expected(spec, batch=root == "observations")
+    try:
+        array = np.asarray(values)
+    except ValueError as error:  # NumPy refuses nested lists of uneven lengths.
+        raise ObservationError(
+            f"{name} is a nested list of uneven lengths, not one array ({error}); the policy "
+            f"expects {expected}. Fix: give every observation the {_count(spec)} of "
+            "this key's space."
+        ) from error
+    if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_):
+        raise ObservationError(
+            f"{name} is {_describe(array)}, not numbers; the policy expects {expected}. "
+            "Fix: pass the environment's observation for this key."
+        )
+    return array
+
+
+def _converted(values: Any, spec: InputSpec) -> np.ndarray:
+    """One key's batch as the network takes it, or an ObservationError that says what is wrong."""
+    raw = _numbers(values, spec, root="observations")
+    expected = _expected(spec, batch=True)
+    if raw.shape == spec.shape:
+        raise ObservationError(
+            f"{spec.name} is {_describe(raw)}: one observation without its batch axis. The "
+            f"policy expects {expected}. Fix: call policy.act(observation) for one "
+            f"observation, or add the batch axis ({spec.name}[None])."
+        )
+    if raw.shape[1:] != spec.shape or raw.ndim != len(spec.shape) + 1:
+        transposed = len(spec.shape) == 1 and raw.ndim == 2 and raw.shape[0] == spec.shape[0]
+        fix = (
+            f"it looks transposed, one column per observation: pass {spec.name}.T"
+            if transposed
+            else f"give each row the {_count(spec)} of one observation of this key's "
+            "space, from the env the policy was trained on (stack_observations stacks them)"
+        )
+        raise ObservationError(
+            f"{spec.name} is {_describe(raw)}; the policy expects {expected}. Fix: {fix}."
+        )
+    if not len(raw):
+        raise ObservationError(
+            f"{spec.name} is {_describe(raw)}: no observation. The policy acts on batches of "
+            "at least one (it was exported for those). Fix: call it only when there is an "
+            "observation to act on."
+        )
+    target = np.dtype(spec.dtype)
+    if not np.issubdtype(target, np.floating):
+        if np.issubdtype(raw.dtype, np.floating):
+            raise ObservationError(
+                f"{spec.name} is {_describe(raw)}; the policy expects {expected}: whole "
+                "numbers, as the environment gives them (pixels 0-255 for a uint8 image, "
+                "category numbers). Fix: pass the observation unchanged (the policy scales "
+                "images and one-hot encodes categories itself), or .astype(np."
+                f"{target.name}) if the values are whole numbers."
+            )
+        cast = raw.astype(target)
+        if not np.array_equal(cast.astype(raw.dtype), raw):
+            raise ObservationError(
+                f"{spec.name} is {_describe(raw)} with values from {raw.min()} to {raw.max()}, "
+                f"which {target.name} cannot hold; the policy expects {expected}. Fix: pass "
+                "the environment's observation unchanged."
+            )
+        raw = cast
+    if spec.low is not None:
+        rows = raw.reshape(len(raw), -1)
+        low = np.broadcast_to(np.asarray(spec.low), spec.shape).reshape(1, -1)
+        high = np.broadcast_to(np.asarray(spec.high), spec.shape).reshape(1, -1)
+        bad = np.flatnonzero(((rows < low) | (rows > high)).any(axis=1))
+        if bad.size:
+            raise ObservationError(
+                f"{spec.name} holds {raw[bad[0]].tolist()} in row {int(bad[0])}, outside the "
+                f"values its space allows (from {spec.low} to {spec.high}), the only ones the "
+                "network was trained on. Fix: pass values of the environment's space."
+            )
+    with np.errstate(over="ignore"):  # A float64 beyond float32's range: reported below.
+        values = raw.astype(target, copy=False)
+    if np.issubdtype(target, np.floating):
+        bad = np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).all(axis=1))
+        if bad.size:
+            example = raw[bad[0]]
+            what = (
+                f"numbers too large for {target.name} (at most {np.finfo(target).max:.1e}), "
+                "infinite once converted,"
+                if np.isfinite(example).all()
+                else "NaN or infinite numbers"
+            )
+            more = f" and {bad.size - 10} more" if bad.size > 10 else ""
+            raise ObservationError(
+                f"{spec.name} holds {what} in row(s) {bad[:10].tolist()}{more}, e.g. "
+                f"{example.tolist()}. The policy expects finite numbers (a network turns NaN "
+                "into some action without complaint). Fix: check the sensor or the code that "
+                "builds the observation."
+            )
+    return values
+
+
+def _gather(
+    observations: Any,
+    expected: dict[str, Any],
+    path: tuple[str, ...] = (),
+    *,
+    root: str = "observations",
+) -> dict[tuple[str, ...], Any]:
+    """The value for every leaf of ``expected``, with errors for wrong keys.
+
+    ``root`` names the argument in messages: ``"observations"`` for a batch, ``"observation"``
+    for the single observation :meth:`TorchPolicy.act` takes.
+    """
+    name = key_name(path, root)
+    if not isinstance(observations, Mapping):
+        shown = (
+            _describe(observations)
+            if isinstance(observations, np.ndarray)
+            else type(observations).__name__
+        )
+        example = (
+            "the env's observation"
+            if root == "observation"
+            else "stack_observations of the env's observations"
+        )
+        raise ObservationError(
+            f"{name} is {shown}, not a dict; the policy expects a dict with the keys "
+            f"{list(expected)}. Fix: pass {{key: value}}, e.g. {example}."
+        )
+    missing = [key for key in expected if key not in observations]
+    if missing:
+        raise ObservationError(
+            f"{name} lacks the key(s) {missing}; the policy needs {list(expected)}, got "
+            f"{list(observations)}. Fix: pass every key of the env the policy was trained on."
+        )
+    extra = [key for key in observations if key not in expected]
+    if extra:
+        raise ObservationError(
+            f"{name} has the key(s) {extra}, which the policy was not trained on; it takes "
+            f"{list(expected)}. Fix: pass only those keys, e.g. {{key: obs[key] for key in "
+            f"{list(expected)}}}; a renamed key or another env's observation would be misread."
+        )
+    leaves: dict[tuple[str, ...], Any] = {}
+    for key, node in expected.items():
+        if isinstance(node, InputSpec):
+            leaves[(*path, key)] = observations[key]
+        else:
+            leaves.update(_gather(observations[key], node, (*path, key), root=root))
+    return leaves
+
+
+class TorchPolicy:
+    """A greedy policy loaded from :func:`export_policy`'s file, running on torch alone.
+
+    Before the network runs, every batch is checked against what the policy was exported
+    for: the keys, each key's shape and dtype (an integer key, e.g. a uint8 image, takes
+    integers only, since a float there is usually an image already scaled to [0, 1]), the
+    range of a categorical key, finite numbers in a float key, and one batch size for all
+    keys. A mismatch raises :class:`ObservationError`, which names the key, what it got,
+    what it expects and the fix, instead of acting: the network itself would turn any
+    numbers into an action, a NaN included. Notebooks 04 and 05 use it.
+
+    Example:
+        >>> policy = load_policy("runs/latest/policy.pt")  # doctest: +SKIP
+        >>> policy({"cart": np.zeros((1, 2)), "pole": np.zeros((1, 2))})  # doctest: +SKIP
+        array([0])
+    """
+
+    def __init__(self, network: Callable, metadata: dict[str, Any]) -> None:
+        self.network = network
+        self.metadata = metadata
+        self.keys: list[str] = metadata["keys"]
+        self.inputs = [InputSpec.from_metadata(entry) for entry in metadata["inputs"]]
+        by_path = {spec.path: spec for spec in self.inputs}
+        # The specs nested as the observations are: the metadata's shapes, each key's shape
+        # replaced by its spec (dm-tree goes down the dicts until a path names a key).
+        self._expected = tree.traverse_with_path(
+            lambda path, _: by_path.get(path), metadata["shapes"]
+        )
+
+    def network_inputs(self, observations: ObservationBatch) -> dict[str, Any]:
+        """The batch as the network's tensors, after the checks above.
+
+        Raises:
+            ObservationError: If a key the policy was trained on is missing or one it was not
+                trained on is there, a key's value has the wrong shape, a dtype that cannot
+                be cast without changing values, values outside a categorical key's range or
+                NaN or infinite numbers, or the keys' batch sizes differ.
+        """
+        leaves = _gather(observations, self._expected)
+        arrays = {spec.path: _converted(leaves[spec.path], spec) for spec in self.inputs}
+        sizes = {key_name(path, "observations"): len(values) for path, values in arrays.items()}
+        if len(set(sizes.values())) > 1:
+            listed = ", ".join(f"{name}: {size}" for name, size in sizes.items())
+            raise ObservationError(
+                f"The keys hold different numbers of observations ({listed}); the policy "
+                "expects one row per observation under every key. Fix: stack the same "
+                "observations under every key (stack_observations does)."
+            )
+        return tree.map_structure(
+            lambda spec: torch.from_numpy(np.ascontiguousarray(arrays[spec.path])), self._expected
+        )
+
+    @property
+    def scores(self) -> str:
+        """What the network returns: ``"q_values"`` (DQN) or ``"action_dist_inputs"`` (PPO)."""
+        return self.metadata["scores"]
+
+    def action_scores(self, observations: ObservationBatch) -> np.ndarray:
+        """The network's scores, shape ``(batch, num_actions)``: Q-values or action logits.
+
+        Raises:
+            ObservationError: As :meth:`network_inputs`.
+        """
+        inputs = self.network_inputs(observations)
+        with torch.no_grad():
+            return self.network(inputs).numpy()
+
+    def q_values(self, observations: ObservationBatch) -> np.ndarray:
+        """Q-values of shape ``(batch, num_actions)`` for a batch of dict observations.
+
+        Raises:
+            ObservationError: As :meth:`network_inputs`.
+            ValueError: If the policy was exported from a PPO module, which has no Q-values.
+        """
+        if self.scores != SCORES_Q_VALUES:
+            raise ValueError(
+                f"This policy returns {self.scores} (it was exported from a PPO module), not "
+                "Q-values. Fix: call policy.action_scores(observations); its argmax is the "
+                "greedy action, as for Q-values."
+            )
+        return self.action_scores(observations)
+
+    def __call__(self, observations: ObservationBatch) -> np.ndarray:
+        """Greedy actions, one per row of the batch.
+
+        Raises:
+            ObservationError: As :meth:`network_inputs`.
+        """
+        return self.action_scores(observations).argmax(axis=-1)
+
+    def act(self, observation: Mapping[str, Any]) -> int:
+        """The greedy action for one (unbatched) dict observation, as ``env.step`` takes it.
+
+        Raises:
+            ObservationError: If it is not a dict, lacks or adds a key, or a key's value is
+                not the shape of one observation (a batch passed here included), or as
+                :meth:`network_inputs` for the batch of one it makes.
+        """
+        leaves = _gather(observation, self._expected, root="observation")
+        batch: dict[tuple[str, ...], np.ndarray] = {}
+        for spec in self.inputs:
+            value = _numbers(leaves[spec.path], spec, root="observation")
+            if value.shape != spec.shape:
+                name = key_name(spec.path, "observation")
+                fix = (
+                    "this is a batch: call the policy itself, policy(observations), not act"
+                    if value.shape[1:] == spec.shape
+                    else f"give {name} the {_count(spec)} of one observation"
+                )
+                raise ObservationError(
+                    f"{name} is {_describe(value)}; the policy expects "
+                    f"{_expected(spec, batch=False)} for one observation. Fix: {fix}."
+                )
+            batch[spec.path] = value[None]
+        return int(self(tree.map_structure(lambda spec: batch[spec.path], self._expected))[0])
+
+
+def load_policy(path: str | Path) -> TorchPolicy:
+    """Loads a policy file written by :func:`export_policy`; imports torch only.
+
+    Raises:
+        FileNotFoundError: If there is no such file.
+        ValueError: If the file is not a policy exported by this course, is corrupt, or was
+            written by an older version of the course.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"No policy file at {path}. Train first: python -m course_utils train --out DIR "
+            "writes DIR/policy.pt."
+        )
+    if not zipfile.is_zipfile(path):
+        raise ValueError(
+            f"{path} is not a policy file (a policy is a torch.export zip archive; this file is "
+            "damaged or something else). Export it again with the train command."
+        )
+    extra_files = {"metadata.json": ""}
+    try:
+        with path.open("rb") as file:
+            program = torch.export.load(file, extra_files=extra_files)
+        metadata = json.loads(extra_files["metadata.json"])
+    except Exception as error:  # torch raises many types for a damaged archive.
+        raise ValueError(
+            f"{path} is not a readable policy file ({type(error).__name__}: {error}). "
+            "Export it again with course_utils.deployment.export_policy or the train command."
+        ) from error
+    if metadata.get("format") != POLICY_FORMAT:
+        raise ValueError(
+            f"{path} is a torch.export file but not a course policy (format "
+            f"{metadata.get('format')!r}, expected {POLICY_FORMAT!r})."
+        )
+    # What TorchPolicy reads; files of older course versions lack some of it.
+    missing = [key for key in ("keys", "shapes", "scores", "inputs") if key not in metadata]
+    if missing:
+        raise ValueError(
+            f"{path} is a course policy of an older format: its metadata lacks {missing}. "
+            "Export it again with course_utils.deployment.export_policy or the train command."
+        )
+    return TorchPolicy(program.module(), metadata)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +565,8 @@ def measure_latency(
     calls: int = 200,
     warmup: int = 20,
 ) -> Latency:
-    """Times ``policy(observations)`` call by call (after ``warmup`` untimed calls).
+    """Times ``policy(observations)`` call by call (after ``warmup`` untimed calls), with
+    ``timeit.repeat`` (which turns the garbage collector off while it times).
 
     The median is reported, not the mean: on a shared machine a few calls are slowed by
     other work, and the median is what a typical call costs.
@@ -63,11 +578,8 @@ def measure_latency(
         raise ValueError(f"calls must be >= 1 and warmup >= 0, got {calls} and {warmup}.")
     for _ in range(warmup):
         policy(observations)
-    times = np.empty(calls)
-    for index in range(calls):
-        start = time.perf_counter()
-        policy(observations)
-        times[index] = time.perf_counter() - start
+    # One call per timing (number=1), so the percentiles are of single calls.
+    times = np.array(timeit.repeat(lambda: policy(observations), repeat=calls, number=1))
     batch_size = len(next(iter(observations.values())))
     median, p90 = np.percentile(times * 1e6, [50, 90])
     return Latency(batch_size, float(median), float(p90), calls)

@@ -1,28 +1,219 @@
-"""A picture of a DQN RLModule's network, drawn from the module itself (no image files).
+"""A DQN RLModule's network, inspected and drawn from the module itself (no image files).
 
-:func:`draw_network_diagram` draws the stages that
-:func:`course_utils.models.describe_network` finds in a DQN ``RLModule`` (the observation
-inputs, the encoder, the Q heads and how they combine) as boxes and arrows with matplotlib::
+:func:`describe_network` lists the stages of a DQN ``RLModule`` (the observation inputs, the
+encoder, the Q heads and how they combine), each with its layers and parameter count
+(:func:`count_params`, :func:`layer_lines`); :func:`draw_network_diagram` draws them as boxes
+and arrows with matplotlib::
 
     obs["cart"] -> [cart branch] --\\
                                     [concat] -> [trunk] -> [A head] --\\
     obs["pole"] -> [pole branch] --/                  \\-> [V head] ---> [Q-values]
 
 Every box shows its layers (``Linear 2→32, ReLU``) and its number of parameters, so the
-diagram changes with the model config and never goes out of date.
+diagram changes with the model config and never goes out of date. Notebook 03 prints and
+draws the dict model and the flattened baseline, notebooks 05 and 07 print stages, notebook 08
+counts parameters, and notebook 03's checkers compare two modules stage by stage.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
+import gymnasium as gym
 import matplotlib.pyplot as plt
 import numpy as np
+from gymnasium import spaces
 from matplotlib.figure import Figure
 from matplotlib.patches import FancyBboxPatch
+from ray.rllib.algorithms.dqn.default_dqn_rl_module import DefaultDQNRLModule
 from torch import nn
 
-from course_utils.models import Stage, describe_network
+from course_utils.models import DictEncoder, OneHotLayer, ToFloatLayer
+
+ACTIVATION_NAMES = {
+    nn.ReLU: "ReLU",
+    nn.Tanh: "Tanh",
+    nn.SiLU: "SiLU",
+    nn.Sigmoid: "Sigmoid",
+    nn.ELU: "ELU",
+    nn.LeakyReLU: "LeakyReLU",
+}
+"""Activation layers, named on the line of the layer they follow."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    """One stage of a network, e.g. one key's branch; a diagram draws it as one box.
+
+    Attributes:
+        name: The stage's title, e.g. ``"cart branch"``.
+        layers: One line per layer, e.g. ``("Linear 2→32, ReLU",)``.
+        params: Trainable parameters of the stage.
+        kind: ``"input"``, ``"branch"``, ``"concat"``, ``"encoder"``, ``"trunk"``,
+            ``"head"`` or ``"output"``.
+    """
+
+    name: str
+    layers: tuple[str, ...]
+    params: int
+    kind: str
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkDescription:
+    """The stages of a DQN RLModule, in the order data flows through them.
+
+    Attributes:
+        inputs: One stage per observation key (or one for a flat observation).
+        branches: One stage per key for a dict encoder, in the inputs' order; empty for a
+            flat encoder.
+        concat: The concatenation of the branch outputs; None for a flat encoder.
+        encoder: The trunk after the concatenation, or the whole MLP of a flat encoder.
+        heads: The advantage and value heads (dueling) or the single Q head.
+        output: How the heads combine into Q-values.
+    """
+
+    inputs: tuple[Stage, ...]
+    branches: tuple[Stage, ...]
+    concat: Stage | None
+    encoder: Stage
+    heads: tuple[Stage, ...]
+    output: Stage
+
+    @property
+    def stages(self) -> tuple[Stage, ...]:
+        """All stages, inputs first, output last."""
+        middle = (*self.branches, self.concat) if self.concat is not None else ()
+        return (*self.inputs, *middle, self.encoder, *self.heads, self.output)
+
+    @property
+    def total_params(self) -> int:
+        """Trainable parameters of the online network (target networks not counted)."""
+        return sum(stage.params for stage in self.stages)
+
+
+def count_params(module: nn.Module) -> int:
+    """Number of trainable parameters of ``module``.
+
+    Example:
+        >>> count_params(nn.Linear(2, 32))  # 2 * 32 weights + 32 biases
+        96
+    """
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)
+
+
+def layer_lines(module: nn.Module) -> tuple[str, ...]:
+    """One line per weight layer of ``module``, with the activation that follows it.
+
+    Example:
+        >>> layer_lines(nn.Sequential(nn.Linear(2, 32), nn.ReLU(), nn.Linear(32, 8)))
+        ('Linear 2→32, ReLU', 'Linear 32→8')
+    """
+    lines: list[str] = []
+    for layer in module.modules():
+        if next(layer.children(), None) is not None:
+            continue  # containers: their leaves are listed
+        if isinstance(layer, nn.Linear):
+            lines.append(f"Linear {layer.in_features}→{layer.out_features}")
+        elif isinstance(layer, nn.Conv2d):
+            kernel = "x".join(str(k) for k in layer.kernel_size)
+            lines.append(
+                f"Conv {kernel} /{layer.stride[0]} {layer.in_channels}→{layer.out_channels}"
+            )
+        elif type(layer) in ACTIVATION_NAMES and lines:
+            lines[-1] += f", {ACTIVATION_NAMES[type(layer)]}"
+        elif isinstance(layer, nn.Flatten):
+            lines.append("Flatten")
+        elif isinstance(layer, OneHotLayer):
+            lines.append(f"one-hot {'+'.join(map(str, layer.spec.sizes))}")
+        elif isinstance(layer, ToFloatLayer):
+            low, high = layer.spec.value_range or (None, None)
+            lines.append(f"scale {low:g}..{high:g} to 0..1" if high is not None else "to float")
+        elif (
+            isinstance(layer, nn.Identity | nn.Dropout)
+            or type(layer) in ACTIVATION_NAMES
+            or type(layer).__module__ == "torch.nn.modules.padding"  # RLlib's "same" padding
+        ):
+            continue
+        else:
+            lines.append(type(layer).__name__)
+    return tuple(lines)
+
+
+def _space_text(space: gym.Space) -> str:
+    """What one observation key holds, e.g. ``"2 numbers"`` or ``"32×32×1 uint8"``."""
+    if isinstance(space, spaces.Discrete):
+        return f"one of {space.n}"
+    if isinstance(space, spaces.MultiDiscrete):
+        return f"{space.nvec.size} categories ({'+'.join(map(str, space.nvec.ravel()))})"
+    if isinstance(space, spaces.MultiBinary):
+        return f"{int(np.prod(space.shape))} bits"
+    if isinstance(space, spaces.Dict):
+        return f"dict of {', '.join(space.spaces)}"
+    shape = space.shape
+    if len(shape) <= 1:
+        count = int(np.prod(shape))
+        return f"{count} number" if count == 1 else f"{count} numbers"
+    dtype = "" if space.dtype == np.float32 else f" {space.dtype}"
+    return "×".join(str(d) for d in shape) + dtype
+
+
+def _stage(name: str, module: nn.Module, kind: str) -> Stage:
+    return Stage(name, layer_lines(module) or ("(none)",), count_params(module), kind)
+
+
+def describe_network(rl_module: DefaultDQNRLModule) -> NetworkDescription:
+    """Lists the stages of a DQN RLModule, e.g. ``algo.get_module()``.
+
+    Notebook 03 prints them with their parameter counts, and its checkers compare two
+    modules by them; :func:`draw_network_diagram` draws them.
+
+    Args:
+        rl_module: RLlib's DQN module (``DefaultDQNTorchRLModule``), with the course's
+            :class:`DictEncoder` (built by :class:`DictDQNCatalog`) or with RLlib's own
+            encoder of a flat observation.
+
+    Raises:
+        TypeError: If ``rl_module`` is not a DQN RLModule.
+    """
+    if not isinstance(rl_module, DefaultDQNRLModule):
+        raise TypeError(
+            "describe_network expects a DQN RLModule (RLlib's DefaultDQNTorchRLModule, e.g. "
+            f"algo.get_module() of a DQN algorithm), got {type(rl_module).__name__}."
+        )
+    encoder = rl_module.encoder
+    if isinstance(encoder, DictEncoder):
+        space = rl_module.observation_space  # a Dict: the encoder was built from it
+        inputs = tuple(
+            Stage(f'obs["{key}"]', (_space_text(space[key]),), 0, "input")
+            for key in encoder.branches
+        )
+        branches = tuple(
+            _stage(f"{key} branch", branch, "branch") for key, branch in encoder.branches.items()
+        )
+        concat = Stage("concat", (f"{encoder.config.concat_dim} features",), 0, "concat")
+        encoder_stage = _stage("trunk", encoder.trunk, "trunk")
+    else:
+        inputs = (Stage("obs (flat)", (_space_text(rl_module.observation_space),), 0, "input"),)
+        branches = ()
+        concat = None
+        encoder_stage = _stage("MLP encoder", encoder, "encoder")
+
+    if rl_module.uses_dueling:
+        heads = (
+            _stage("A head (advantages)", rl_module.af, "head"),
+            _stage("V head (state value)", rl_module.vf, "head"),
+        )
+        combine = "Q = V + A − mean(A)"
+    else:
+        heads = (_stage("Q head", rl_module.af, "head"),)
+        combine = "Q = head output"
+    output = Stage("Q-values", (combine, f"{rl_module.action_space.n} actions"), 0, "output")
+    return NetworkDescription(inputs, branches, concat, encoder_stage, heads, output)
+
+
+# --- Drawing the stages -----------------------------------------------------------------
 
 COLOURS = {
     "input": "#e8e8e8",
@@ -53,7 +244,7 @@ def draw_network_diagram(rl_module: nn.Module, *, title: str | None = None) -> F
     Notebook 03 draws the dict model and the flattened baseline with it.
 
     Args:
-        rl_module: A DQN RLModule, see :func:`course_utils.models.describe_network`.
+        rl_module: A DQN RLModule, see :func:`describe_network`.
         title: Figure title; by default the module's class and its parameter count.
 
     Returns:

@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import platform
-import re
 import sys
 import time
 from collections.abc import Callable
 from importlib import metadata
 
-DISTRIBUTION = "rllib-dict-obs-course"
-"""The installed distribution whose pinned requirements the versions check compares."""
+from packaging.requirements import Requirement
+
+from course_utils.rllib_internals import DISTRIBUTION
 
 REQUIRED_PYTHON = (3, 11)
 """The Python the pins were tested with."""
@@ -35,6 +35,9 @@ class CheckResult:
 def pinned_requirements() -> dict[str, str]:
     """The exact pins (``name -> version``) of the course's runtime dependencies.
 
+    Read from the installed distribution's metadata (pyproject.toml's ``dependencies``); the
+    ``dev`` extra (pytest, ruff, nbval) is left out: it is not needed to follow the course.
+
     Raises:
         RuntimeError: If the course is not installed (run ``make lab`` or ``make test``).
     """
@@ -46,12 +49,14 @@ def pinned_requirements() -> dict[str, str]:
             "Run `make lab` or `pip install -e .` in the course folder."
         ) from error
     pins = {}
-    for requirement in requirements:
-        if "extra ==" in requirement:
-            continue  # The dev extra (pytest, ruff, nbval) is not needed to follow the course.
-        match = re.match(r"^([A-Za-z0-9_.\-]+)(\[[^\]]*\])?\s*==\s*([^;\s]+)", requirement)
-        if match:
-            pins[match.group(1)] = match.group(3)
+    for line in requirements:
+        requirement = Requirement(line)
+        # An extra's requirements carry the marker `extra == "dev"`; runtime ones none.
+        if requirement.marker is not None and not requirement.marker.evaluate({"extra": ""}):
+            continue
+        specifiers = list(requirement.specifier)
+        if len(specifiers) == 1 and specifiers[0].operator == "==":
+            pins[requirement.name] = specifiers[0].version
     return pins
 
 

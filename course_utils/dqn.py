@@ -28,7 +28,12 @@ sampled, so ``training_intensity`` means the same with any number of env runners
 
 Use it by giving ``DQNConfig`` the class: ``DQNConfig(algo_class=CourseDQN)``; the buffer
 takes ``replay_buffer_config``'s ``capacity``, ``alpha`` and ``beta``, and is prioritised
-when its ``type`` names a prioritised buffer (as for RLlib's own).
+when its ``type`` names a prioritised buffer (as for RLlib's own). The course's DQN
+(``course_utils.training``, notebooks 04-07) trains with it.
+
+It overrides and calls private RLlib names, listed in :mod:`course_utils.rllib_internals`;
+importing this module therefore refuses an RLlib other than the pinned one
+(:func:`~course_utils.rllib_internals.require_pinned_rllib`).
 """
 
 from __future__ import annotations
@@ -62,9 +67,13 @@ from ray.rllib.utils.metrics import (
 )
 
 from course_utils.replay import DictReplayBuffer
+from course_utils.rllib_internals import require_pinned_rllib
+
+require_pinned_rllib()
 
 REPLAY_STATE = "course_replay"
-"""Key of the buffer (and the replay-ratio carry) in the algorithm's state and checkpoints."""
+"""Key of the buffer (and the replay-ratio carry) in the algorithm's state and checkpoints
+(the shipped agent's checkpoint leaves it out: ``course_utils.pretrained``)."""
 
 REPLAYED_TRANSITIONS_LIFETIME = "num_transitions_replayed_lifetime"
 """Metric under ``REPLAY_BUFFER_RESULTS``: transitions drawn for training so far."""
@@ -83,12 +92,13 @@ class CourseDQN(DQN):
     def _create_local_replay_buffer_if_necessary(self, config: AlgorithmConfig) -> DictReplayBuffer:
         replay = config["replay_buffer_config"]
         self._replay_carry = 0.0  # Minibatches owed but not yet a whole one.
+        # A config that names no exponents keeps the buffer's defaults (RLlib's own values).
+        exponents = {name: replay[name] for name in ("alpha", "beta") if name in replay}
         return DictReplayBuffer(
             capacity=int(replay["capacity"]),
             seed=config["seed"],
             prioritized="Prioritized" in str(replay["type"]),
-            alpha=replay.get("alpha", 0.6),
-            beta=replay.get("beta", 0.4),
+            **exponents,
         )
 
     def _minibatches_owed(self, new_env_steps: int) -> int:

@@ -5,12 +5,18 @@ the importing process, so ``gymnasium.make("CartPoleWithDict-v1")`` works there;
 :func:`register_with_rllib` registers the env creator :func:`make_env` with RLlib under the same
 name, so ``config.environment(ENV_ID)`` works in every process of a Ray program. Notebook 02
 builds both registrations by hand first.
+
+The module also keeps the course's env registry, which the training code reads for any env id:
+:data:`COURSE_ENVS` (the course's ids and the module that registers each),
+:func:`register_course_env`, :func:`observation_space` and :func:`reward_threshold`.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 from collections.abc import Mapping
+from types import ModuleType
 from typing import Any
 
 import gymnasium as gym
@@ -21,8 +27,31 @@ from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 ENV_ID = "CartPoleWithDict-v1"
 """Gymnasium id of the dict CartPole, with CartPole-v1's 500-step limit."""
 
-MAX_EPISODE_STEPS = 500
-"""Episode length at which the registered id truncates, as for CartPole-v1."""
+CAMERA_ENV_ID = "CartPoleWithCamera-v1"
+"""Gymnasium id of notebook 07's camera CartPole (:mod:`course_utils.camera_env`)."""
+
+NO_CAMERA_ENV_ID = "CartPoleWithoutCamera-v1"
+"""Gymnasium id of the camera CartPole without its camera (notebook 07's ablation)."""
+
+COURSE_ENVS: dict[str, str] = {
+    ENV_ID: "course_utils.envs",
+    CAMERA_ENV_ID: "course_utils.camera_env",
+    NO_CAMERA_ENV_ID: "course_utils.camera_env",
+}
+"""The course's env ids and the module whose ``register_with_rllib()`` registers each one's
+creator (importing the module registers the id with Gymnasium). Names, not modules, so this
+module never imports :mod:`course_utils.camera_env`, which builds on it."""
+
+_CARTPOLE_V1 = gym.spec("CartPole-v1")
+
+MAX_EPISODE_STEPS: int = _CARTPOLE_V1.max_episode_steps
+"""Episode length at which every course id truncates: CartPole-v1's, 500."""
+
+REWARD_THRESHOLD: float = _CARTPOLE_V1.reward_threshold
+"""Return at which a course env counts as solved: CartPole-v1's ``reward_threshold``, 475.0
+(of 500). Every course id is registered with it; :func:`reward_threshold` reads it back."""
+
+del _CARTPOLE_V1
 
 ALLOWED_CONFIG_KEYS = ("render_mode", "sutton_barto_reward")
 """Keys an ``env_config`` may hold; they are CartPole-v1's constructor arguments."""
@@ -292,7 +321,7 @@ def register_env() -> None:
             id=ENV_ID,
             entry_point="course_utils.envs:CartPoleWithDict",
             max_episode_steps=MAX_EPISODE_STEPS,
-            reward_threshold=475.0,
+            reward_threshold=REWARD_THRESHOLD,
         )
 
 
@@ -319,6 +348,55 @@ def register_with_rllib() -> None:
     from ray.tune.registry import register_env as rllib_register_env
 
     rllib_register_env(ENV_ID, make_env)
+
+
+def _registering_module(env_id: str) -> ModuleType | None:
+    """The module of :data:`COURSE_ENVS` for ``env_id``, imported (which registers the id with
+    Gymnasium in this process); None for an id that is not the course's."""
+    name = COURSE_ENVS.get(env_id)
+    return None if name is None else importlib.import_module(name)
+
+
+def register_course_env(env_id: str) -> None:
+    """Registers ``env_id``'s creator with RLlib if it is one of :data:`COURSE_ENVS`.
+
+    Any other id is one RLlib makes with ``gym.make``, so it must be registered with
+    Gymnasium in every process that samples (with ``num_env_runners=0``, only this one).
+    """
+    module = _registering_module(env_id)
+    if module is not None:
+        module.register_with_rllib()
+
+
+def observation_space(env_id: str) -> gym.Space:
+    """The observation space of the Gymnasium env ``env_id`` (made once, then closed)."""
+    _registering_module(env_id)
+    env = gym.make(env_id)
+    try:
+        return env.observation_space
+    finally:
+        env.close()
+
+
+def reward_threshold(env_id: str) -> float:
+    """The return at which the Gymnasium env ``env_id`` counts as solved, from its spec.
+
+    Raises:
+        ValueError: If the env's spec has no ``reward_threshold``.
+
+    Example:
+        >>> reward_threshold(ENV_ID)
+        475.0
+    """
+    _registering_module(env_id)
+    threshold = gym.spec(env_id).reward_threshold
+    if threshold is None:
+        raise ValueError(
+            f"The Gymnasium env {env_id!r} has no reward_threshold in its spec, so there is no "
+            "return at which it counts as solved. Fix: set the settings' target_return, or "
+            f"register the env with gym.register(id={env_id!r}, ..., reward_threshold=...)."
+        )
+    return float(threshold)
 
 
 register_env()

@@ -23,8 +23,13 @@ dict instead:
   critic: ``vf_share_layers``), with PPO's own policy and value heads.
 - :func:`configure_model`: one switch between this model and RLlib's flattened baseline
   (the ``FlattenObservations`` connector plus RLlib's default MLP).
-- :func:`build_module_from_config`: the RLModule an algorithm built from a config would use,
-  built the way RLlib builds it, without Ray.
+- :func:`build_module_from_config` / :func:`module_of_config`: the RLModule an algorithm
+  built from a config would use, built the way RLlib builds it, without Ray.
+
+:data:`DEFAULT_BRANCH_HIDDENS` and :data:`DEFAULT_TRUNK_HIDDENS` are the course's layer
+widths, wherever a caller gives none. Notebooks 03, 07 and 08 use this module; the training
+code (notebook 04's config) calls :func:`configure_model`. :mod:`course_utils.diagram`
+describes and draws a built module.
 """
 
 from __future__ import annotations
@@ -40,7 +45,6 @@ import torch
 from gymnasium import spaces
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.rllib.algorithms.dqn import DQNConfig
-from ray.rllib.algorithms.dqn.default_dqn_rl_module import DefaultDQNRLModule
 from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.algorithms.ppo.ppo_catalog import PPOCatalog
@@ -55,6 +59,18 @@ from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 from ray.rllib.core.rl_module.rl_module import RLModule, RLModuleSpec
 from ray.rllib.utils.annotations import override
 from torch import nn
+
+from course_utils.ray_session import quiet_rllib_notices
+from course_utils.replay import key_name
+
+DEFAULT_BRANCH_HIDDENS: tuple[int, ...] = (32,)
+"""Layer widths of each key's branch MLP when the model config gives none: 32 features per
+key (a group of nested keys mixes in a trunk this wide too)."""
+
+DEFAULT_TRUNK_HIDDENS: tuple[int, ...] = (256,)
+"""Layer widths of the shared trunk after the concatenation when the model config gives none;
+the last is the latent size the heads see. The course's DQN trains with these widths
+(``DQNSettings``' defaults are these two names)."""
 
 DICT_ENCODER_KEYS = ("branch_hiddens", "branch_activation", "trunk_hiddens", "trunk_activation")
 """The model-config keys the dict encoder reads beyond RLlib's own ``DefaultModelConfig`` keys
@@ -245,13 +261,8 @@ def default_conv_filters(image_shape: Sequence[int]) -> list[list[int]]:
     return filters
 
 
-def _key_name(path: Sequence[str]) -> str:
-    """``obs['a']['b']``: how errors name a (nested) observation key."""
-    return "obs" + "".join(f"[{key!r}]" for key in path)
-
-
 def _mlp_config(input_size: int, model_config: Mapping[str, Any]) -> MLPEncoderConfig:
-    hiddens = list(model_config.get("branch_hiddens") or [32])
+    hiddens = list(model_config.get("branch_hiddens") or DEFAULT_BRANCH_HIDDENS)
     activation = model_config.get("branch_activation", "relu")
     return MLPEncoderConfig(
         input_dims=(input_size,),
@@ -268,7 +279,7 @@ def _image_config(
     height, width, channels = space.shape
     if channels > 4 and height <= 4 < width:
         raise ValueError(
-            f"{_key_name(path)} is a 3-D Box of shape {space.shape}, which looks like "
+            f"{key_name(path)} is a 3-D Box of shape {space.shape}, which looks like "
             "(channels, height, width). RLlib's CNN reads (height, width, channels). Fix: "
             "move the channel axis last in the environment (np.moveaxis(image, 0, -1)) or "
             "in a gymnasium.wrappers.TransformObservation wrapper, with the space's shape "
@@ -348,10 +359,10 @@ def _branch_config(
         )
     if isinstance(space, spaces.Dict):
         if not space.spaces:
-            raise ValueError(f"{_key_name(path)} is an empty Dict; there is nothing to encode.")
+            raise ValueError(f"{key_name(path)} is an empty Dict; there is nothing to encode.")
         # Its keys meet each other first, in the group's own trunk (as wide as a branch), so
         # the group reaches the outer concatenation as one branch's worth of features.
-        hiddens = model_config.get("branch_hiddens") or [32]
+        hiddens = model_config.get("branch_hiddens") or DEFAULT_BRANCH_HIDDENS
         return DictEncoderConfig(
             branch_configs={
                 key: _branch_config((*path, key), subspace, model_config)
@@ -361,7 +372,7 @@ def _branch_config(
             trunk_activation=model_config.get("branch_activation", "relu"),
         )
     raise ValueError(
-        f"Observation key {path[-1]!r} ({_key_name(path)}) has the space {space}, which the "
+        f"Observation key {path[-1]!r} ({key_name(path)}) has the space {space}, which the "
         f"dict encoder cannot encode. Supported sub-spaces: {SUPPORTED_SUBSPACES}. Fix: "
         f"{_unsupported_fix(space)}; or train with the flattened baseline (flatten=True)."
     )
@@ -427,7 +438,7 @@ class DictEncoderConfig(ModelConfig):
     """
 
     branch_configs: dict[str, ModelConfig] = dataclasses.field(default_factory=dict)
-    trunk_hidden_dims: Sequence[int] = (64,)
+    trunk_hidden_dims: Sequence[int] = DEFAULT_TRUNK_HIDDENS
     trunk_activation: str = "relu"
 
     @property
@@ -465,7 +476,7 @@ class DictEncoder(TorchModel, Encoder):
         >>> encoder = config.build()
         >>> batch = {Columns.OBS: {"cart": torch.zeros(5, 2), "pole": torch.zeros(5, 2)}}
         >>> encoder(batch)[ENCODER_OUT].shape
-        torch.Size([5, 64])
+        torch.Size([5, 256])
     """
 
     def __init__(self, config: DictEncoderConfig) -> None:
@@ -540,7 +551,7 @@ def dict_encoder_config(
             key: branch_config(key, space, model_config)
             for key, space in observation_space.spaces.items()
         },
-        trunk_hidden_dims=tuple(model_config.get("trunk_hiddens", (64,))),
+        trunk_hidden_dims=tuple(model_config.get("trunk_hiddens", DEFAULT_TRUNK_HIDDENS)),
         trunk_activation=model_config.get("trunk_activation", "relu"),
     )
 
@@ -677,7 +688,7 @@ def _check_flattenable(space: gym.Space, path: tuple[str, ...] = ()) -> None:
             _check_flattenable(subspace, (*path, key))
     elif isinstance(space, spaces.Discrete | spaces.MultiDiscrete) and np.any(space.start != 0):
         raise ValueError(
-            f"{_key_name(path)} has the space {space}, whose values do not start at 0. RLlib's "
+            f"{key_name(path)} has the space {space}, whose values do not start at 0. RLlib's "
             "FlattenObservations one-hot encodes categories from 0 and ignores the start (a "
             "value of n or more fails an assertion, a negative one lands in the last slot). "
             "Fix: shift the key to start at 0 in the environment, or use the dict model "
@@ -705,8 +716,8 @@ def configure_model(
     observation_space: spaces.Dict,
     *,
     flatten: bool = False,
-    branch_hiddens: Sequence[int] = (32,),
-    trunk_hiddens: Sequence[int] = (64,),
+    branch_hiddens: Sequence[int] = DEFAULT_BRANCH_HIDDENS,
+    trunk_hiddens: Sequence[int] = DEFAULT_TRUNK_HIDDENS,
     head_hiddens: Sequence[int] = (),
     activation: str = "relu",
     vf_share_layers: bool | None = None,
@@ -827,185 +838,17 @@ def build_module_from_config(config: AlgorithmConfig, env: gym.Env) -> RLModule:
     return config.get_rl_module_spec(spaces=rl_module_spaces(config, env)).build()
 
 
-# --- Inspecting a built DQN module: its stages and their sizes ------------------------------
+def module_of_config(config: AlgorithmConfig) -> RLModule:
+    """The RLModule an algorithm built from ``config`` would train, built without Ray.
 
-ACTIVATION_NAMES = {
-    nn.ReLU: "ReLU",
-    nn.Tanh: "Tanh",
-    nn.SiLU: "SiLU",
-    nn.Sigmoid: "Sigmoid",
-    nn.ELU: "ELU",
-    nn.LeakyReLU: "LeakyReLU",
-}
-"""Activation layers, named on the line of the layer they follow."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Stage:
-    """One stage of a network, e.g. one key's branch; a diagram draws it as one box.
-
-    Attributes:
-        name: The stage's title, e.g. ``"cart branch"``.
-        layers: One line per layer, e.g. ``("Linear 2→32, ReLU",)``.
-        params: Trainable parameters of the stage.
-        kind: ``"input"``, ``"branch"``, ``"concat"``, ``"encoder"``, ``"trunk"``,
-            ``"head"`` or ``"output"``.
+    :func:`build_module_from_config` on an env of the config's env, made once for its spaces
+    and closed. Notebook 04's and 08's checkers of the config chains compare the learner's
+    network with the course's through it. RLlib's notice that its own module constructor uses
+    a deprecated signature is silenced, as in a Ray session.
     """
-
-    name: str
-    layers: tuple[str, ...]
-    params: int
-    kind: str
-
-
-@dataclasses.dataclass(frozen=True)
-class NetworkDescription:
-    """The stages of a DQN RLModule, in the order data flows through them.
-
-    Attributes:
-        inputs: One stage per observation key (or one for a flat observation).
-        branches: One stage per key for a dict encoder, in the inputs' order; empty for a
-            flat encoder.
-        concat: The concatenation of the branch outputs; None for a flat encoder.
-        encoder: The trunk after the concatenation, or the whole MLP of a flat encoder.
-        heads: The advantage and value heads (dueling) or the single Q head.
-        output: How the heads combine into Q-values.
-    """
-
-    inputs: tuple[Stage, ...]
-    branches: tuple[Stage, ...]
-    concat: Stage | None
-    encoder: Stage
-    heads: tuple[Stage, ...]
-    output: Stage
-
-    @property
-    def stages(self) -> tuple[Stage, ...]:
-        """All stages, inputs first, output last."""
-        middle = (*self.branches, self.concat) if self.concat is not None else ()
-        return (*self.inputs, *middle, self.encoder, *self.heads, self.output)
-
-    @property
-    def total_params(self) -> int:
-        """Trainable parameters of the online network (target networks not counted)."""
-        return sum(stage.params for stage in self.stages)
-
-
-def count_params(module: nn.Module) -> int:
-    """Number of trainable parameters of ``module``.
-
-    Example:
-        >>> count_params(nn.Linear(2, 32))  # 2 * 32 weights + 32 biases
-        96
-    """
-    return sum(p.numel() for p in module.parameters() if p.requires_grad)
-
-
-def layer_lines(module: nn.Module) -> tuple[str, ...]:
-    """One line per weight layer of ``module``, with the activation that follows it.
-
-    Example:
-        >>> layer_lines(nn.Sequential(nn.Linear(2, 32), nn.ReLU(), nn.Linear(32, 8)))
-        ('Linear 2→32, ReLU', 'Linear 32→8')
-    """
-    lines: list[str] = []
-    for layer in module.modules():
-        if next(layer.children(), None) is not None:
-            continue  # containers: their leaves are listed
-        if isinstance(layer, nn.Linear):
-            lines.append(f"Linear {layer.in_features}→{layer.out_features}")
-        elif isinstance(layer, nn.Conv2d):
-            kernel = "x".join(str(k) for k in layer.kernel_size)
-            lines.append(
-                f"Conv {kernel} /{layer.stride[0]} {layer.in_channels}→{layer.out_channels}"
-            )
-        elif type(layer) in ACTIVATION_NAMES and lines:
-            lines[-1] += f", {ACTIVATION_NAMES[type(layer)]}"
-        elif isinstance(layer, nn.Flatten):
-            lines.append("Flatten")
-        elif isinstance(layer, OneHotLayer):
-            lines.append(f"one-hot {'+'.join(map(str, layer.spec.sizes))}")
-        elif isinstance(layer, ToFloatLayer):
-            low, high = layer.spec.value_range or (None, None)
-            lines.append(f"scale {low:g}..{high:g} to 0..1" if high is not None else "to float")
-        elif (
-            isinstance(layer, nn.Identity | nn.Dropout)
-            or type(layer) in ACTIVATION_NAMES
-            or type(layer).__module__ == "torch.nn.modules.padding"  # RLlib's "same" padding
-        ):
-            continue
-        else:
-            lines.append(type(layer).__name__)
-    return tuple(lines)
-
-
-def _space_text(space: gym.Space) -> str:
-    """What one observation key holds, e.g. ``"2 numbers"`` or ``"32×32×1 uint8"``."""
-    if isinstance(space, spaces.Discrete):
-        return f"one of {space.n}"
-    if isinstance(space, spaces.MultiDiscrete):
-        return f"{space.nvec.size} categories ({'+'.join(map(str, space.nvec.ravel()))})"
-    if isinstance(space, spaces.MultiBinary):
-        return f"{int(np.prod(space.shape))} bits"
-    if isinstance(space, spaces.Dict):
-        return f"dict of {', '.join(space.spaces)}"
-    shape = space.shape
-    if len(shape) <= 1:
-        count = int(np.prod(shape))
-        return f"{count} number" if count == 1 else f"{count} numbers"
-    dtype = "" if space.dtype == np.float32 else f" {space.dtype}"
-    return "×".join(str(d) for d in shape) + dtype
-
-
-def _stage(name: str, module: nn.Module, kind: str) -> Stage:
-    return Stage(name, layer_lines(module) or ("(none)",), count_params(module), kind)
-
-
-def describe_network(rl_module: DefaultDQNRLModule) -> NetworkDescription:
-    """Lists the stages of a DQN RLModule, e.g. ``algo.get_module()``.
-
-    Notebook 03 prints them with their parameter counts, and its checkers compare two
-    modules by them; :func:`~course_utils.diagram.draw_network_diagram` draws them.
-
-    Args:
-        rl_module: RLlib's DQN module (``DefaultDQNTorchRLModule``), with the course's
-            :class:`DictEncoder` (built by :class:`DictDQNCatalog`) or with RLlib's own
-            encoder of a flat observation.
-
-    Raises:
-        TypeError: If ``rl_module`` is not a DQN RLModule.
-    """
-    if not isinstance(rl_module, DefaultDQNRLModule):
-        raise TypeError(
-            "describe_network expects a DQN RLModule (RLlib's DefaultDQNTorchRLModule, e.g. "
-            f"algo.get_module() of a DQN algorithm), got {type(rl_module).__name__}."
-        )
-    encoder = rl_module.encoder
-    if isinstance(encoder, DictEncoder):
-        space = rl_module.observation_space  # a Dict: the encoder was built from it
-        inputs = tuple(
-            Stage(f'obs["{key}"]', (_space_text(space[key]),), 0, "input")
-            for key in encoder.branches
-        )
-        branches = tuple(
-            _stage(f"{key} branch", branch, "branch") for key, branch in encoder.branches.items()
-        )
-        concat = Stage("concat", (f"{encoder.config.concat_dim} features",), 0, "concat")
-        encoder_stage = _stage("trunk", encoder.trunk, "trunk")
-    else:
-        inputs = (Stage("obs (flat)", (_space_text(rl_module.observation_space),), 0, "input"),)
-        branches = ()
-        concat = None
-        encoder_stage = _stage("MLP encoder", encoder, "encoder")
-
-    if rl_module.uses_dueling:
-        heads = (
-            _stage("A head (advantages)", rl_module.af, "head"),
-            _stage("V head (state value)", rl_module.vf, "head"),
-        )
-        combine = "Q = V + A − mean(A)"
-    else:
-        heads = (_stage("Q head", rl_module.af, "head"),)
-        combine = "Q = head output"
-    output = Stage("Q-values", (combine, f"{rl_module.action_space.n} actions"), 0, "output")
-    return NetworkDescription(inputs, branches, concat, encoder_stage, heads, output)
+    quiet_rllib_notices()
+    env = gym.make(config.env)
+    try:
+        return build_module_from_config(config, env)
+    finally:
+        env.close()

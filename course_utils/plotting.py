@@ -1,5 +1,8 @@
 """Figures of the course: learning curves (live ones too), comparisons of seeds, signals.
 
+Notebooks 02 (signals) and 04 to 08 (learning curves and comparisons) draw with it, and
+``python -m course_utils train`` saves its learning curve.
+
 Every function returns a matplotlib ``Figure`` and never calls ``plt.show()``. In a notebook,
 make the call the last line of a cell (or pass the figure to ``IPython.display.display``) and
 the figure appears once; ``fig.savefig(path)`` writes it to a file anywhere. The figures are
@@ -9,9 +12,10 @@ the cell, and a live learning curve redrawn every iteration does not pile up ope
 No backend is chosen here: in a Jupyter kernel matplotlib draws inline, and elsewhere without
 a screen it falls back to ``Agg`` by itself, so scripts and CI need no display.
 
-A history is what :func:`course_utils.training.train` returns as ``result.history``: a
-DataFrame with one row per training iteration (``env_steps``, ``episode_return_mean``,
-``eval_return_mean``, ...), NaN where an iteration has no value (no evaluation, say).
+A history is what :func:`course_utils.run.train_loop` (``training.train``, ``ppo.train_ppo``)
+returns as ``result.history``: a DataFrame with one row per training iteration
+(``env_steps``, ``episode_return_mean``, ``eval_return_mean``, ...), NaN where an iteration
+has no value (no evaluation, say).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from course_utils.envs import SIGNAL_LABELS, TERMINATION_THRESHOLDS
+from course_utils.envs import REWARD_THRESHOLD, SIGNAL_LABELS, TERMINATION_THRESHOLDS
 
 if TYPE_CHECKING:
     from IPython.display import DisplayHandle
@@ -54,7 +58,7 @@ def plot_learning_curve(
     *,
     x: str = "env_steps",
     y: str = "episode_return_mean",
-    target: float | None = 475.0,
+    target: float | None = REWARD_THRESHOLD,
     eval_column: str | None = "eval_return_mean",
     ax: Axes | None = None,
     title: str | None = "Learning curve",
@@ -66,7 +70,8 @@ def plot_learning_curve(
         x: Column for the horizontal axis.
         y: Column of the training return, drawn as a line; rows where it is NaN (no episode
             finished yet) are skipped.
-        target: Return that counts as solved, drawn as a dashed line; ``None`` for none.
+        target: Return that counts as solved, drawn as a dashed line (by default the course
+            envs' :data:`~course_utils.envs.REWARD_THRESHOLD`); ``None`` for none.
         eval_column: Column of greedy evaluation returns, NaN in iterations without an
             evaluation, drawn as points. Nothing is drawn when the column is missing or has no
             values; ``None`` to leave evaluations out.
@@ -162,7 +167,7 @@ class LiveCurve:
     and redraws :func:`plot_learning_curve` in one notebook output, replaced each time (not
     appended), at most every ``every_s`` seconds so drawing costs little training time::
 
-        live_curve = LiveCurve(target=475)
+        live_curve = LiveCurve(target=settings.target())
         result = train(settings, on_iteration=live_curve)
         live_curve.update(result.history)  # the final curve, whenever the last redraw was
 

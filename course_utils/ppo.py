@@ -2,11 +2,12 @@
 
 The same :class:`~course_utils.models.DictEncoder` as DQN's, in PPO's actor-critic module
 (:class:`~course_utils.models.DictPPOCatalog`). Reads top to bottom: :class:`PPOSettings`
-holds every choice with the reason for its value, :func:`build_ppo_config` turns it into
-RLlib's ``PPOConfig`` (:func:`build_ppo_module` builds its RLModule without Ray,
-:func:`build_ppo_algo` the algorithm), and :func:`train_ppo` runs the course's training loop
-(:func:`course_utils.training.train`: progress bar, history, greedy evaluation, early stop,
-checkpoints, Ctrl-C) on it.
+holds every choice with the reason for its value, :data:`PPO_CONFIG` is the table from those
+settings to RLlib's ``PPOConfig`` methods (notebook 08's checker reads it too),
+:func:`build_ppo_config` applies it with the model (:func:`build_ppo_module` builds its
+RLModule without Ray, :func:`build_ppo_algo` the algorithm), and :func:`train_ppo` runs the
+course's loop (:func:`course_utils.run.train_loop`: progress bar, history, greedy
+evaluation, early stop, checkpoints, Ctrl-C) on it, the loop DQN trains with.
 
 Example:
     >>> from course_utils.ray_session import ray_session
@@ -25,43 +26,48 @@ from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.core.rl_module.rl_module import RLModule
 
-from course_utils.envs import ENV_ID
-from course_utils.models import DictPPOCatalog, configure_model
-from course_utils.training import (
-    TrainingResult,
-    fast_mode,
+from course_utils.envs import observation_space, register_course_env
+from course_utils.models import (
+    DEFAULT_BRANCH_HIDDENS,
+    DictPPOCatalog,
+    configure_model,
     module_of_config,
-    observation_space,
-    register_course_env,
-    train,
+)
+from course_utils.run import TrainingResult, train_loop
+from course_utils.settings import (
+    ConfigEntry,
+    RunSettings,
+    apply_config,
+    check_fraction,
+    check_non_negative,
+    check_positive,
+    make_settings,
 )
 
 
 @dataclasses.dataclass
-class PPOSettings:
+class PPOSettings(RunSettings):
     """Every hyperparameter of the course's PPO run, each with the reason for its value.
 
-    The starting point is RLlib's tuned CartPole PPO (``tuned_examples/ppo/cartpole_ppo.py``
-    in RLlib's repository: ``lr=0.0003``, ``num_epochs=6``, ``vf_loss_coeff=0.01``, shared
-    layers, RLlib's other defaults), with the course's dict encoder, a smaller batch per
-    iteration, GAE's usual lambda and clip, and sampling in this process. Measured on seeds
-    0-4 on a 2-core machine (2026-12-15), in env steps until a greedy evaluation of 20
-    episodes reaches 475: all five solved, within 8,018 to 14,033 env steps. RLlib's tuned
-    values as they are (4,000 steps per iteration, lambda 1.0, clip 0.3) with the same
-    encoder solved all five too, within 12,011 to 20,016. The budget
-    fields are those of :class:`~course_utils.training.DQNSettings`, so
-    :func:`course_utils.training.train` runs the loop for both algorithms.
+    The env, seed, budget, evaluation and checkpoint fields are
+    :class:`~course_utils.settings.RunSettings`', the same as DQN's, so
+    :func:`course_utils.run.train_loop` runs both algorithms. The starting point is RLlib's
+    tuned CartPole PPO (``tuned_examples/ppo/cartpole_ppo.py`` in RLlib's repository:
+    ``lr=0.0003``, ``num_epochs=6``, ``vf_loss_coeff=0.01``, shared layers, RLlib's other
+    defaults), with the course's dict encoder, fewer env steps per iteration, GAE's usual
+    lambda and clip, and sampling in this process. Measured on seeds 0-4 on a 2-core machine
+    (2026-12-15), in env steps until a greedy evaluation of 20 episodes reaches CartPole's
+    reward threshold: all five solved, within 8,018 to 14,033 env steps. RLlib's tuned values
+    as they are (4,000 steps per iteration, lambda 1.0, clip 0.3) with the same encoder
+    solved all five too, within 12,011 to 20,016.
     """
 
-    # --- Environment -----------------------------------------------------------------------
-    env_id: str = ENV_ID
-    """The Gymnasium id trained on and evaluated on: the dict CartPole by default."""
-
     # --- Model ---------------------------------------------------------------------------
-    branch_hiddens: tuple[int, ...] = (32,)
+    branch_hiddens: tuple[int, ...] = DEFAULT_BRANCH_HIDDENS
     """Widths of each observation key's branch MLP, as DQN's: the same encoder."""
     trunk_hiddens: tuple[int, ...] = (64,)
-    """Widths of the trunk after the concatenation: the latent both heads read."""
+    """Widths of the trunk after the concatenation: the latent both heads read (narrower
+    than DQN's 256: the width PPO's measurements above were made with)."""
     head_hiddens: tuple[int, ...] = ()
     """Hidden widths of PPO's policy and value heads; none: one linear layer each (RLlib's
     default ``head_fcnet_hiddens``)."""
@@ -91,12 +97,14 @@ class PPOSettings:
     entropy_coeff: float = 0.0
     """Bonus for a spread-out action distribution; none needed: CartPole explores enough
     from the initial, near-uniform policy."""
-    train_batch_size: int = 2_000
-    """Env steps sampled per iteration, then learned from: one ``algo.train()``. RLlib's
-    default is 4,000; half of it gives twice the policy updates per env step, and a greedy
-    evaluation after every 2,000 steps notices a solved policy sooner."""
+    steps_per_iteration: int = 2_000
+    """Env steps sampled per iteration, then learned from: one ``algo.train()`` (RLlib's
+    ``train_batch_size_per_learner``, which for PPO is the sampled batch). RLlib's default
+    is 4,000; half of it gives twice the policy updates per env step, and a greedy
+    evaluation after every iteration notices a solved policy sooner."""
     minibatch_size: int = 128
-    """Transitions per gradient step within an epoch (RLlib's default)."""
+    """Transitions per gradient step within an epoch: a slice of the sampled batch (RLlib's
+    default)."""
     num_epochs: int = 6
     """Passes over each sampled batch (RLlib's tuned value; its default is 30)."""
     grad_clip: float = 40.0
@@ -108,68 +116,35 @@ class PPOSettings:
     processes and the learner would share two cores, so 0: sample in this process."""
     num_envs_per_env_runner: int = 8
     """CartPoles stepped together: one batched forward pass for 8 env steps."""
-    torch_threads: int = 1
-    """PyTorch threads: for nets this small, thread hand-off costs more than it saves."""
-
-    # --- Budget, evaluation, checkpoints ---------------------------------------------------
-    seed: int = 0
-    """Seed for the env runner, the networks and the evaluation episodes."""
-    max_env_steps: int = 100_000
-    """Stop after this many env steps even if the target is not reached."""
-    eval_every_env_steps: int = 2_000
-    """Greedy evaluation each time training passes another multiple of this many env steps:
-    after every iteration of ``train_batch_size`` steps."""
-    eval_episodes: int = 20
-    """Greedy episodes per evaluation; their mean return is the success measure."""
-    target_return: float = 475.0
-    """Early stop once a greedy evaluation's mean return reaches this (CartPole-v1's bar)."""
-    checkpoint_every_iterations: int = 10
-    """Save a checkpoint this often (and always at the end or on Ctrl-C), with ``out_dir``."""
 
     def __post_init__(self) -> None:
         """Checks the settings and says which one is wrong and why."""
-        positive = [
-            "lr",
-            "clip_param",
-            "train_batch_size",
-            "minibatch_size",
-            "num_epochs",
-            "grad_clip",
-            "num_envs_per_env_runner",
-            "torch_threads",
-            "max_env_steps",
-            "eval_every_env_steps",
-            "eval_episodes",
-            "checkpoint_every_iterations",
-        ]
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ValueError(f"PPOSettings.{name} must be > 0, got {getattr(self, name)!r}.")
-        for name in ("gamma", "lambda_"):
-            if not 0 < getattr(self, name) <= 1:
-                raise ValueError(
-                    f"PPOSettings.{name} must be in (0, 1], got {getattr(self, name)!r}."
-                )
-        if self.minibatch_size > self.train_batch_size:
+        super().__post_init__()
+        check_positive(
+            self,
+            [
+                "lr",
+                "clip_param",
+                "steps_per_iteration",
+                "minibatch_size",
+                "num_epochs",
+                "grad_clip",
+                "num_envs_per_env_runner",
+            ],
+        )
+        check_fraction(self, ["gamma", "lambda_"])
+        if self.minibatch_size > self.steps_per_iteration:
             raise ValueError(
                 f"PPOSettings.minibatch_size ({self.minibatch_size}) is larger than "
-                f"train_batch_size ({self.train_batch_size}): a minibatch is a slice of the "
-                "sampled batch. Fix: lower minibatch_size or raise train_batch_size."
+                f"steps_per_iteration ({self.steps_per_iteration}): a minibatch is a slice of "
+                "the sampled batch. Fix: lower minibatch_size or raise steps_per_iteration."
             )
-        for name in ("num_env_runners", "seed", "vf_loss_coeff", "entropy_coeff"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"PPOSettings.{name} must be >= 0, got {getattr(self, name)!r}.")
+        check_non_negative(self, ["num_env_runners", "vf_loss_coeff", "entropy_coeff"])
 
 
-FAST_PPO_BUDGET = {
-    "train_batch_size": 500,
-    "max_env_steps": 1_000,
-    "eval_every_env_steps": 500,
-    "eval_episodes": 3,
-    "checkpoint_every_iterations": 2,
-}
-"""What ``COURSE_FAST=1`` changes: budgets (and the batch per iteration, so that a fast run
-still has two iterations), never the algorithm or the model."""
+FAST_PPO = {"steps_per_iteration": 500}
+"""What ``COURSE_FAST=1`` changes for PPO besides :data:`~course_utils.settings.FAST_BUDGET`:
+fewer env steps per iteration, so that a fast run still has several iterations."""
 
 
 def default_ppo_settings(**overrides: Any) -> PPOSettings:
@@ -181,43 +156,42 @@ def default_ppo_settings(**overrides: Any) -> PPOSettings:
     Raises:
         TypeError: If an override is not a field of :class:`PPOSettings`.
     """
-    fields = {field.name for field in dataclasses.fields(PPOSettings)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise TypeError(f"Unknown PPOSettings field(s) {unknown}. Known fields: {sorted(fields)}.")
-    budget = FAST_PPO_BUDGET if fast_mode() else {}
-    return PPOSettings(**{**budget, **overrides})
+    return make_settings(PPOSettings, FAST_PPO, **overrides)
+
+
+PPO_CONFIG: tuple[ConfigEntry, ...] = (
+    ConfigEntry("env_id", "environment", "env"),
+    ConfigEntry("num_env_runners", "env_runners", "num_env_runners"),
+    ConfigEntry("num_envs_per_env_runner", "env_runners", "num_envs_per_env_runner"),
+    ConfigEntry("lr", "training", "lr"),
+    ConfigEntry("gamma", "training", "gamma"),
+    ConfigEntry("lambda_", "training", "lambda_"),
+    ConfigEntry("clip_param", "training", "clip_param"),
+    ConfigEntry("vf_loss_coeff", "training", "vf_loss_coeff"),
+    ConfigEntry("entropy_coeff", "training", "entropy_coeff"),
+    ConfigEntry("steps_per_iteration", "training", "train_batch_size_per_learner"),
+    ConfigEntry("minibatch_size", "training", "minibatch_size"),
+    ConfigEntry("num_epochs", "training", "num_epochs"),
+    ConfigEntry("grad_clip", "training", "grad_clip"),
+    ConfigEntry("seed", "debugging", "seed"),
+)
+"""Where each :class:`PPOSettings` field goes in RLlib's ``PPOConfig``, one row per argument.
+
+The fields not here are read elsewhere: the model's (``branch_hiddens``, ``trunk_hiddens``,
+``head_hiddens``, ``vf_share_layers``) by :func:`~course_utils.models.configure_model`, the
+budget, evaluation and checkpoint fields by the loop."""
 
 
 def build_ppo_config(settings: PPOSettings) -> PPOConfig:
     """Turns :class:`PPOSettings` into RLlib's ``PPOConfig``, with the dict encoder.
 
-    Notebook 08 writes the same chain in plain view. The model part is
+    Notebook 08 writes the same chain in plain view. The env is registered with RLlib first
+    if it is one of the course's; then every row of :data:`PPO_CONFIG`; the model part is
     :func:`~course_utils.models.configure_model` (``RLModuleSpec(catalog_class=
     DictPPOCatalog)`` and the model config).
     """
     register_course_env(settings.env_id)
-    config = (
-        PPOConfig()
-        .environment(settings.env_id)
-        .env_runners(
-            num_env_runners=settings.num_env_runners,
-            num_envs_per_env_runner=settings.num_envs_per_env_runner,
-        )
-        .training(
-            lr=settings.lr,
-            gamma=settings.gamma,
-            lambda_=settings.lambda_,
-            clip_param=settings.clip_param,
-            vf_loss_coeff=settings.vf_loss_coeff,
-            entropy_coeff=settings.entropy_coeff,
-            train_batch_size_per_learner=settings.train_batch_size,
-            minibatch_size=settings.minibatch_size,
-            num_epochs=settings.num_epochs,
-            grad_clip=settings.grad_clip,
-        )
-        .debugging(seed=settings.seed)
-    )
+    config = apply_config(PPOConfig(), PPO_CONFIG, settings)
     return configure_model(
         config,
         observation_space(settings.env_id),
@@ -232,7 +206,7 @@ def build_ppo_config(settings: PPOSettings) -> PPOConfig:
 def build_ppo_module(settings: PPOSettings) -> RLModule:
     """Builds the PPO RLModule that training with ``settings`` uses, without Ray.
 
-    RLlib's own construction (:func:`~course_utils.training.module_of_config`), with RLlib's
+    RLlib's own construction (:func:`~course_utils.models.module_of_config`), with RLlib's
     untrained initialisation: the learner's module (with the critic).
 
     Example:
@@ -248,17 +222,21 @@ def build_ppo_algo(settings: PPOSettings) -> Algorithm:
     return build_ppo_config(settings).build_algo()
 
 
-def train_ppo(settings: PPOSettings | None = None, **train_kwargs: Any) -> TrainingResult:
+def train_ppo(
+    settings: PPOSettings | None = None, *, algo: Algorithm | None = None, **loop_kwargs: Any
+) -> TrainingResult:
     """Trains PPO with the course's loop until a greedy evaluation reaches the target.
 
-    Needs a running Ray. The loop is :func:`course_utils.training.train`, the one DQN
+    Needs a running Ray. The loop is :func:`course_utils.run.train_loop`, the one DQN
     trains with; greedy here is the argmax of the module's ``action_dist_inputs``.
 
     Args:
         settings: The hyperparameters; :func:`default_ppo_settings` if None.
-        **train_kwargs: Passed to :func:`~course_utils.training.train` (``out_dir``,
-            ``progress``, ``on_iteration``, ``algo`` to continue one).
+        algo: A PPO to train or continue training; None builds a new one from ``settings``
+            (:func:`build_ppo_algo`).
+        **loop_kwargs: Passed to :func:`~course_utils.run.train_loop` (``out_dir``,
+            ``progress``, ``on_iteration``, ``history``).
     """
     settings = settings or default_ppo_settings()
-    algo = train_kwargs.pop("algo", None) or build_ppo_algo(settings)
-    return train(settings, algo=algo, **train_kwargs)
+    algo = algo or build_ppo_algo(settings)
+    return train_loop(algo, settings, **loop_kwargs)

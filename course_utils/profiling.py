@@ -13,6 +13,8 @@ name in the profile:
 - network update: forward pass, loss, backward pass and optimiser step
   (``TorchLearner._update``);
 - other: the rest (metrics, weight sync, evaluation bookkeeping).
+
+Two of these functions are private to RLlib; :mod:`course_utils.rllib_internals` lists them.
 """
 
 from __future__ import annotations

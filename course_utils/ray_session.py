@@ -1,4 +1,8 @@
-"""A small, quiet Ray for a laptop, started and always stopped by one ``with`` statement."""
+"""A small, quiet Ray for a laptop, started and always stopped by one ``with`` statement.
+
+Every notebook that trains (00, 04 to 08), the command line, the doctor, the benchmarks and
+``scripts/make_pretrained.py`` open their Ray with :func:`ray_session`.
+"""
 
 from __future__ import annotations
 

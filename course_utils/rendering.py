@@ -1,5 +1,7 @@
 """Pictures of episodes: record the frames of one episode, save them as a GIF, show it inline.
 
+Notebooks 02, 04 and 07 show agents with it, and ``python -m course_utils train`` saves a GIF.
+
 The three steps a notebook takes to show an agent at work::
 
     >>> import gymnasium as gym
@@ -28,6 +30,8 @@ import gymnasium as gym
 import imageio.v3 as iio
 import numpy as np
 from PIL import Image
+
+from course_utils.envs import MAX_EPISODE_STEPS
 
 if TYPE_CHECKING:
     from IPython.display import Image as IPythonImage
@@ -111,7 +115,7 @@ def record_episode(
     policy: Policy,
     *,
     seed: int | None = None,
-    max_steps: int = 500,
+    max_steps: int = MAX_EPISODE_STEPS,
     frame_every: int = 1,
 ) -> Episode:
     """Runs one episode with ``policy`` and records its frames, observations and rewards.
@@ -125,7 +129,8 @@ def record_episode(
             CartPole), e.g. :func:`random_policy` or a trained agent's greedy action.
         seed: Seed of ``env.reset``; the same seed and policy give the same episode.
         max_steps: Hard cap on the number of steps, at least 1; reaching it counts as a
-            truncation.
+            truncation. By default the course envs' own limit,
+            :data:`~course_utils.envs.MAX_EPISODE_STEPS`.
         frame_every: Keep the reset frame and then every ``frame_every``-th frame, at least 1.
             Rendering is most of the time a recording takes, so larger values record faster.
 

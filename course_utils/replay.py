@@ -50,6 +50,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+import tree
 
 Observation = Mapping[str, Any] | np.ndarray
 """A batch of observations: an array, or a (possibly nested) dict of arrays, batch first."""
@@ -58,32 +59,27 @@ PRIORITY_EPSILON = 1e-6
 """Added to every |TD error|, so a transition the network fits perfectly is still replayed."""
 
 
-def flatten_paths(observation: Observation, prefix: tuple[str, ...] = ()) -> dict:
-    """A nested dict of arrays as ``{key path: array}``; a plain array has the path ``()``.
+def key_name(path: Sequence[Any], root: str = "obs") -> str:
+    """How messages name a (nested) observation key, by its path as dm-tree gives it.
+
+    The course's modules name keys this way in their errors (the encoder, the exported
+    policy, this buffer); the path of a flat observation, ``()``, names the root itself.
 
     Example:
-        >>> sorted(flatten_paths({"a": 1, "b": {"c": 2}}).items())
-        [(('a',), 1), (('b', 'c'), 2)]
+        >>> key_name(("status", "mode")), key_name((), root="observations")
+        ("obs['status']['mode']", 'observations')
     """
-    if isinstance(observation, Mapping):
-        paths: dict = {}
-        for key, value in observation.items():
-            paths.update(flatten_paths(value, (*prefix, key)))
-        return paths
-    return {prefix: observation}
+    return root + "".join(f"[{key!r}]" for key in path)
 
 
-def unflatten_paths(paths: Mapping[tuple[str, ...], Any]) -> Observation:
-    """The inverse of :func:`flatten_paths`."""
-    if () in paths:
-        return paths[()]
-    nested: dict = {}
-    for path, value in paths.items():
-        node = nested
-        for key in path[:-1]:
-            node = node.setdefault(key, {})
-        node[path[-1]] = value
-    return nested
+def _key_names(observations: Observation) -> str:
+    """The observation's keys as :func:`key_name` names them, for messages."""
+    return ", ".join(key_name(path) for path, _ in tree.flatten_with_path(observations))
+
+
+def _copied(observations: Observation | None) -> Observation | None:
+    """A copy of the stored arrays (None: nothing stored yet)."""
+    return None if observations is None else tree.map_structure(np.copy, observations)
 
 
 class DictReplayBuffer:
@@ -104,9 +100,10 @@ class DictReplayBuffer:
         prioritized: Proportional prioritised replay (Schaul et al., 2016): transition ``i``
             is drawn with probability ``p_i^alpha / sum_j p_j^alpha``, ``p_i`` its last
             |TD error| (new transitions get the largest priority seen so far).
-        alpha: Priority exponent; 0 would be uniform.
+        alpha: Priority exponent; 0 would be uniform. 0.6, as RLlib's prioritised buffer.
         beta: Importance-sampling exponent; the weights ``(N P(i))^-beta``, divided by
-            their largest possible value, correct the bias of prioritised sampling.
+            their largest possible value, correct the bias of prioritised sampling. 0.4, as
+            RLlib's.
 
     Raises:
         ValueError: If ``capacity`` is not positive or ``alpha``/``beta`` are negative.
@@ -130,8 +127,10 @@ class DictReplayBuffer:
         self.alpha = alpha
         self.beta = beta
         self.rng = np.random.default_rng(seed)
-        self._obs: dict[tuple[str, ...], np.ndarray] = {}
-        self._next_obs: dict[tuple[str, ...], np.ndarray] = {}
+        # The observations in their own structure (dm-tree's "nest"), one array of
+        # `capacity` rows per leaf; None until the first add() shows that structure.
+        self._obs: Observation | None = None
+        self._next_obs: Observation | None = None
         self._actions = np.zeros(0)
         self._rewards = np.zeros(capacity, np.float32)
         self._terminated = np.zeros(capacity, bool)
@@ -154,11 +153,11 @@ class DictReplayBuffer:
     def bytes_per_transition(self) -> int:
         """Bytes of storage per slot: observations and next observations, action, reward,
         flags, bookkeeping (0 before the first :meth:`add`)."""
-        if not self._obs:
+        if self._obs is None:
             return 0
         arrays = [
-            *self._obs.values(),
-            *self._next_obs.values(),
+            *tree.flatten(self._obs),
+            *tree.flatten(self._next_obs),
             self._actions,
             self._rewards,
             self._terminated,
@@ -171,10 +170,12 @@ class DictReplayBuffer:
         return sum(array.nbytes for array in arrays) // self.capacity
 
     def _allocate(self, observations: Observation, actions: np.ndarray) -> None:
-        for store in (self._obs, self._next_obs):
-            for path, values in flatten_paths(observations).items():
-                values = np.asarray(values)
-                store[path] = np.zeros((self.capacity, *values.shape[1:]), values.dtype)
+        def slots_for(values: Any) -> np.ndarray:
+            values = np.asarray(values)
+            return np.zeros((self.capacity, *values.shape[1:]), values.dtype)
+
+        self._obs = tree.map_structure(slots_for, observations)
+        self._next_obs = tree.map_structure(slots_for, observations)
         actions = np.asarray(actions)
         self._actions = np.zeros((self.capacity, *actions.shape[1:]), actions.dtype)
 
@@ -206,15 +207,15 @@ class DictReplayBuffer:
                 differ from what the buffer holds.
         """
         count = len(episode_ids)
-        obs_paths = flatten_paths(observations)
-        next_paths = flatten_paths(next_observations)
+        obs_leaves = tree.flatten_with_path(observations)
+        next_leaves = tree.flatten_with_path(next_observations)
         parts = {
             "actions": actions,
             "rewards": rewards,
             "terminateds": terminateds,
             "truncateds": truncateds,
-            **{f"observations{list(p)}": v for p, v in obs_paths.items()},
-            **{f"next_observations{list(p)}": v for p, v in next_paths.items()},
+            **{key_name(path, "observations"): v for path, v in obs_leaves},
+            **{key_name(path, "next_observations"): v for path, v in next_leaves},
         }
         lengths = {name: len(value) for name, value in parts.items()}
         if set(lengths.values()) != {count}:
@@ -224,17 +225,20 @@ class DictReplayBuffer:
             )
         if count == 0:
             return
-        if not self._obs:
+        if self._obs is None:
             self._allocate(observations, actions)
-        self._check_layout(obs_paths, "observations")
-        self._check_layout(next_paths, "next_observations")
+        self._check_layout(observations, "observations")
+        self._check_layout(next_observations, "next_observations")
 
         write_ids = self._num_written + np.arange(count)
         slots = write_ids % self.capacity
-        for path, values in obs_paths.items():
-            self._obs[path][slots] = values
-        for path, values in next_paths.items():
-            self._next_obs[path][slots] = values
+        # Same structure as checked, so dm-tree lists the leaves of both in the same order.
+        for stored, values in zip(tree.flatten(self._obs), tree.flatten(observations), strict=True):
+            stored[slots] = values
+        for stored, values in zip(
+            tree.flatten(self._next_obs), tree.flatten(next_observations), strict=True
+        ):
+            stored[slots] = values
         self._actions[slots] = actions
         self._rewards[slots] = rewards
         self._terminated[slots] = terminateds
@@ -245,19 +249,20 @@ class DictReplayBuffer:
         self._num_written += count
         self._link_episodes(episode_ids, write_ids, np.logical_or(terminateds, truncateds))
 
-    def _check_layout(self, paths: Mapping, name: str) -> None:
-        store = self._obs
-        if set(paths) != set(store):
+    def _check_layout(self, observations: Observation, name: str) -> None:
+        given = dict(tree.flatten_with_path(observations))
+        stored = dict(tree.flatten_with_path(self._obs))
+        if set(given) != set(stored):
             raise ValueError(
-                f"The {name} have the keys {sorted(paths)}, but the buffer holds "
-                f"{sorted(store)}. Use one buffer per observation space."
+                f"The {name} have the keys {_key_names(observations)}, but the buffer holds "
+                f"{_key_names(self._obs)}. Use one buffer per observation space."
             )
-        for path, values in paths.items():
+        for path, values in given.items():
             values = np.asarray(values)
-            expected = store[path]
+            expected = stored[path]
             if values.shape[1:] != expected.shape[1:] or values.dtype != expected.dtype:
                 raise ValueError(
-                    f"The {name}' key {list(path)} has shape {values.shape[1:]} and dtype "
+                    f"The {name}' key {key_name(path)} has shape {values.shape[1:]} and dtype "
                     f"{values.dtype}, but the buffer holds {expected.shape[1:]} "
                     f"{expected.dtype}. Cast it in the environment, e.g. to the "
                     "observation space's dtype."
@@ -297,9 +302,9 @@ class DictReplayBuffer:
                 continue
             if not episode.is_numpy:  # Env runners hand out NumPy episodes; others may not.
                 episode.to_numpy()
-            observations = flatten_paths(episode.get_observations())
-            columns["obs"].append({p: v[:-1] for p, v in observations.items()})
-            columns["next"].append({p: v[1:] for p, v in observations.items()})
+            observations = episode.get_observations()
+            columns["obs"].append(tree.map_structure(lambda v: v[:-1], observations))
+            columns["next"].append(tree.map_structure(lambda v: v[1:], observations))
             columns["a"].append(np.asarray(episode.get_actions()))
             columns["r"].append(np.asarray(episode.get_rewards()))
             terminated = np.zeros(steps, bool)
@@ -312,10 +317,8 @@ class DictReplayBuffer:
         if not ids:
             return 0
 
-        def stacked(chunks: list[dict]) -> Observation:
-            return unflatten_paths(
-                {path: np.concatenate([c[path] for c in chunks]) for path in chunks[0]}
-            )
+        def stacked(chunks: list[Observation]) -> Observation:
+            return tree.map_structure(lambda *parts: np.concatenate(parts), *chunks)
 
         self.add(
             stacked(columns["obs"]),
@@ -391,8 +394,8 @@ class DictReplayBuffer:
             returns += np.where(going, gamma**k * self._rewards[last], 0.0)
             taken += going
         return {
-            "obs": unflatten_paths({p: a[slots] for p, a in self._obs.items()}),
-            "new_obs": unflatten_paths({p: a[last] for p, a in self._next_obs.items()}),
+            "obs": tree.map_structure(lambda stored: stored[slots], self._obs),
+            "new_obs": tree.map_structure(lambda stored: stored[last], self._next_obs),
             "actions": self._actions[slots],
             "rewards": returns.astype(np.float32),
             "terminateds": self._terminated[last],
@@ -456,8 +459,8 @@ class DictReplayBuffer:
         self.alpha = state["alpha"]
         self.beta = state["beta"]
         self.rng.bit_generator.state = state["rng"]
-        self._obs = {path: array.copy() for path, array in state["obs"].items()}
-        self._next_obs = {path: array.copy() for path, array in state["next_obs"].items()}
+        self._obs = _copied(state["obs"])
+        self._next_obs = _copied(state["next_obs"])
         self._actions = state["actions"].copy()
         self._rewards = state["rewards"].copy()
         self._terminated = state["terminated"].copy()

@@ -25,7 +25,7 @@ import contextlib
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, get_type_hints
 
 import pandas as pd
 from ray import tune
@@ -45,12 +45,14 @@ from ray.rllib.utils.metrics import (
     NUM_ENV_STEPS_SAMPLED_LIFETIME,
 )
 
+from course_utils.envs import reward_threshold
 from course_utils.ray_session import quiet_rllib_notices
+from course_utils.settings import fast_mode
 from course_utils.training import (
+    DQN_CONFIG,
     DQNSettings,
     build_config,
     default_settings,
-    fast_mode,
     seed_replay_buffer,
 )
 
@@ -65,16 +67,15 @@ SWEEP_NAME = "sweep"
 """The experiment's folder under the storage path."""
 
 SWEEPABLE = {
-    "lr": "lr",
-    "gamma": "gamma",
-    "n_step": "n_step",
-    "grad_clip": "grad_clip",
-    "train_batch_size": "train_batch_size_per_learner",
-    "training_intensity": "training_intensity",
-    "target_network_update_freq": "target_network_update_freq",
-    "learning_starts": "num_steps_sampled_before_learning_starts",
+    entry.setting: entry.argument
+    for entry in DQN_CONFIG
+    if entry.method == "training"
+    and entry.value is None
+    and get_type_hints(DQNSettings)[entry.setting] in (int, float)
 }
-""":class:`DQNSettings` fields a sweep can vary -> their ``DQNConfig.training(...)`` names."""
+""":class:`DQNSettings` fields a sweep can vary -> their ``DQNConfig.training(...)`` names:
+the numeric rows of :data:`~course_utils.training.DQN_CONFIG` that go to ``training``
+as they are (a grid replaces one argument's value, so a derived one cannot be swept)."""
 
 DEFAULT_SETTING = "lr"
 DEFAULT_VALUES = (5e-4, 2.3e-3)
@@ -176,7 +177,7 @@ def make_tuner(
         run_config=tune.RunConfig(
             name=name,
             storage_path=str(Path(storage_path).resolve()),
-            stop={ENV_STEPS: settings.max_env_steps, EVAL_RETURN: settings.target_return},
+            stop={ENV_STEPS: settings.max_env_steps, EVAL_RETURN: settings.target()},
             checkpoint_config=tune.CheckpointConfig(checkpoint_at_end=True),
             verbose=0,
         ),
@@ -260,17 +261,21 @@ def trial_history(result: tune.Result) -> pd.DataFrame:
     )
 
 
-def results_table(grid: tune.ResultGrid, setting: str, *, target: float = 475.0) -> pd.DataFrame:
+def results_table(
+    grid: tune.ResultGrid, setting: str, *, target: float | None = None
+) -> pd.DataFrame:
     """One row per trial, sorted by the setting and the seed.
 
     Columns: the setting's value, ``seed``, ``iterations``, ``env_steps``, ``eval_return``
     (the last greedy evaluation, Tune's measure), ``best_eval_return``, ``solved`` (the last
-    evaluation reached ``target``) and ``time_s`` (the trial's training time).
+    evaluation reached ``target``; None: the trial env's ``reward_threshold``) and ``time_s``
+    (the trial's training time).
     """
     rows = []
     for result in grid:
         history = trial_history(result)
         last = history.iloc[-1]
+        solved_at = reward_threshold(result.config["env"]) if target is None else target
         rows.append(
             {
                 setting: result.config[_config_key(setting)],
@@ -279,7 +284,7 @@ def results_table(grid: tune.ResultGrid, setting: str, *, target: float = 475.0)
                 "env_steps": int(last["env_steps"]),
                 "eval_return": float(last["eval_return_mean"]),
                 "best_eval_return": float(history["eval_return_mean"].max()),
-                "solved": bool(last["eval_return_mean"] >= target),
+                "solved": bool(last["eval_return_mean"] >= solved_at),
                 "time_s": round(float(last["time_s"]), 1),
             }
         )

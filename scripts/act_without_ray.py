@@ -23,8 +23,8 @@ from pathlib import Path
 
 import torch
 
-from course_utils.deployment import example_batch, measure_latency
-from course_utils.evaluation import ObservationError, load_policy, run_greedy_episodes
+from course_utils.deployment import ObservationError, example_batch, load_policy, measure_latency
+from course_utils.evaluation import run_greedy_episodes
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -4,10 +4,10 @@ The run is the course's: ``train(DQNSettings())``, the default settings with ful
 budgets (``COURSE_FAST`` is ignored) and seed 0, until a greedy evaluation reaches the target.
 The script then writes, replacing what is there:
 
-- ``policy.pt``: the trained module, exported with ``course_utils.evaluation.export_policy``;
+- ``policy.pt``: the trained module, exported with ``course_utils.deployment.export_policy``;
 - ``checkpoint/``: ``algo.save_to_path`` of the trained algorithm with the state of
-  ``course_utils.pretrained.LEFT_OUT`` (the course's replay buffer, about 2.9 MB) left out, so
-  the shipped files stay small;
+  :data:`LEFT_OUT` (the course's replay buffer, about 2.9 MB) left out, so the shipped files
+  stay small;
 - ``agent.json``: the settings, the run's history summary, the policy's greedy mean return
   over ``--episodes`` episodes, the versions, this command.
 
@@ -36,8 +36,10 @@ import ray
 import torch
 
 from course_utils import pretrained
+from course_utils.deployment import export_policy, load_policy
+from course_utils.dqn import REPLAY_STATE
 from course_utils.envs import dict_observation_space
-from course_utils.evaluation import export_policy, load_policy, run_greedy_episodes
+from course_utils.evaluation import run_greedy_episodes
 from course_utils.ray_session import ray_session
 from course_utils.training import DQNSettings, train
 
@@ -46,6 +48,10 @@ COMMAND = ".venv/bin/python scripts/make_pretrained.py"
 
 GREEDY_SEED = 0
 """First reset seed of the greedy episodes ``agent.json`` reports (tests use the same)."""
+
+LEFT_OUT = (REPLAY_STATE,)
+"""State left out of the shipped checkpoint: the course's replay buffer (``agent.json``
+records it as ``checkpoint_leaves_out``)."""
 
 
 def make_pretrained(out: Path, *, episodes: int = 20) -> dict:
@@ -73,7 +79,7 @@ def make_pretrained(out: Path, *, episodes: int = 20) -> dict:
             out.mkdir(parents=True, exist_ok=True)
             checkpoint = out / pretrained.CHECKPOINT.name
             shutil.rmtree(checkpoint, ignore_errors=True)
-            state = result.algo.get_state(not_components=list(pretrained.LEFT_OUT))
+            state = result.algo.get_state(not_components=list(LEFT_OUT))
             result.algo.save_to_path(checkpoint, state=state)
             policy_path = export_policy(
                 result.algo.get_module(),
@@ -94,7 +100,7 @@ def make_pretrained(out: Path, *, episodes: int = 20) -> dict:
         "greedy_mean_return": greedy.mean_return,
         "greedy_episodes": episodes,
         "greedy_seed": GREEDY_SEED,
-        "checkpoint_leaves_out": list(pretrained.LEFT_OUT),
+        "checkpoint_leaves_out": list(LEFT_OUT),
         "versions": {
             "python": platform.python_version(),
             "ray": ray.__version__,

@@ -12,8 +12,9 @@ import numpy as np
 import torch
 from ray.rllib.core.rl_module.rl_module import RLModule
 
+from course_utils.deployment import export_policy
 from course_utils.envs import dict_observation_space
-from course_utils.evaluation import ObservationBatch, export_policy, stack_observations
+from course_utils.evaluation import ObservationBatch, stack_observations
 from course_utils.training import DQNSettings, build_module
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -20,6 +21,9 @@ from course_utils.analysis import (
     permutation_test,
     rank_test,
 )
+from course_utils.envs import REWARD_THRESHOLD
+
+COMMITTED_BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "results.json"
 
 # --- bootstrap intervals ----------------------------------------------------------------------
 
@@ -80,6 +84,7 @@ def test_interval_text_shows_large_numbers_plainly():
         ([], {}, "non-empty 1-D"),
         ([[1.0, 2.0]], {}, "non-empty 1-D"),
         ([1.0, math.nan], {}, "NaN or infinite"),
+        ([1.0], {}, "at least 2"),
         ([1.0, 2.0], {"confidence": 95}, "between 0 and 1"),
         ([1.0, 2.0], {"resamples": 10}, "at least 100"),
     ],
@@ -188,7 +193,7 @@ def test_area_of_another_column_and_its_errors():
 
 
 def test_committed_benchmark_has_curves_of_both_models_for_seeds_0_to_4():
-    benchmark = load_benchmark()
+    benchmark = load_benchmark(COMMITTED_BENCHMARK)
     for config in ("dict", "flat"):
         runs = benchmark.runs(config)
         assert list(runs.index) == [0, 1, 2, 3, 4]
@@ -197,13 +202,13 @@ def test_committed_benchmark_has_curves_of_both_models_for_seeds_0_to_4():
         ):
             assert history["env_steps"].iloc[-1] == record["env_steps"], (config, seed)
             last_eval = history["eval_return_mean"].dropna().iloc[-1]
-            assert (last_eval >= 475) == record["solved"], (config, seed)
+            assert (last_eval >= REWARD_THRESHOLD) == record["solved"], (config, seed)
         session = benchmark.session_of(config)
         assert {"date", "command", "machine", "versions", "code", "note"} <= set(session)
 
 
 def test_benchmark_runs_without_curves_say_how_to_get_them():
-    benchmark = load_benchmark()
+    benchmark = load_benchmark(COMMITTED_BENCHMARK)
     if ("dict_stock_replay", 0) not in benchmark.curves:
         with pytest.raises(KeyError, match="no learning curve"):
             benchmark.histories("dict_stock_replay")

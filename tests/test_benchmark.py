@@ -13,8 +13,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from course_utils.envs import REWARD_THRESHOLD
 from course_utils.ppo import PPOSettings, build_ppo_algo
-from course_utils.training import DQNSettings, settings_from_args
+from course_utils.settings import settings_from_args
+from course_utils.training import FAST_DQN, DQNSettings
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "time_to_solve.py"
 
@@ -69,11 +71,11 @@ def test_ppo_dict_is_ppo_measured_like_the_dqn_runs():
     evaluation cadence and episodes, target) and PPO's own hyperparameters."""
     configuration = time_to_solve.CONFIGURATIONS["ppo_dict"]
     assert configuration.build is build_ppo_algo
-    measure = dataclasses.replace(SHORT, seed=4, eval_episodes=20, target_return=475.0, lr=0.1)
+    measure = dataclasses.replace(SHORT, seed=4, eval_episodes=20, target_return=400.0, lr=0.1)
     settings = configuration.settings(measure)
     assert isinstance(settings, PPOSettings)
     assert (settings.seed, settings.max_env_steps, settings.eval_every_env_steps) == (4, 400, 400)
-    assert (settings.eval_episodes, settings.target_return) == (20, 475.0)
+    assert (settings.eval_episodes, settings.target_return) == (20, 400.0)
     assert settings.lr == PPOSettings().lr  # DQN's options are DQN's only
 
 
@@ -81,9 +83,8 @@ def test_settings_come_from_the_shared_options():
     """The benchmark offers every DQNSettings field it does not fix, as the train command
     does; the ones it fixes (seeds, configuration, the measure) are not options."""
     parser = time_to_solve.build_parser()
-    settings = settings_from_args(
-        parser.parse_args(["--lr", "0.002", "--n-step", "3", "--no-dueling"]), parser
-    )
+    args = parser.parse_args(["--lr", "0.002", "--n-step", "3", "--no-dueling"])
+    settings = settings_from_args(DQNSettings, args, parser, FAST_DQN)
     assert (settings.lr, settings.n_step, settings.dueling) == (0.002, 3, False)
     options = {option for action in parser._actions for option in action.option_strings}
     for field in dataclasses.fields(DQNSettings):
@@ -96,7 +97,8 @@ def test_command_line_runs_each_configuration_and_seed_with_the_measure(
     monkeypatch, tmp_path, capsys
 ):
     """main() runs every configuration and seed asked for, with the given settings and the
-    benchmark's measure (20 greedy episodes, 475), and writes one record per run."""
+    benchmark's measure (20 greedy episodes, the env's reward threshold), and writes one
+    record per run."""
     calls = []
 
     def fake_run_once(name: str, settings: DQNSettings, *, cap_s: float) -> dict:
@@ -127,7 +129,8 @@ def test_command_line_runs_each_configuration_and_seed_with_the_measure(
     for _, settings, cap_s in calls:
         assert cap_s == 9.0 and settings.lr == 0.002
         assert (settings.max_env_steps, settings.eval_every_env_steps) == (3_000, 300)
-        assert (settings.eval_episodes, settings.target_return) == (20, 475.0)
+        assert (settings.eval_episodes, settings.target_return) == (20, None)
+        assert settings.target() == REWARD_THRESHOLD
     content = json.loads(out.read_text())
     assert [record["seed"] for record in content["records"]] == [4, 5, 4, 5]
     (session,) = content["sessions"].values()

@@ -41,6 +41,7 @@ from course_utils.camera_env import (
     no_camera_observation_space,
     to_camera_observation,
 )
+from course_utils.diagram import describe_network
 from course_utils.envs import CART_X_THRESHOLD, POLE_ANGLE_THRESHOLD, headless_sdl_defaults
 from course_utils.evaluation import stack_observations
 from course_utils.models import (
@@ -50,7 +51,6 @@ from course_utils.models import (
     build_module_from_config,
     configure_model,
     default_conv_filters,
-    describe_network,
     dict_encoder_config,
 )
 from course_utils.replay import DictReplayBuffer

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from course_utils.camera_env import ENV_ID
+from course_utils.envs import REWARD_THRESHOLD
 from course_utils.training import DQNSettings, train
 
 BUDGET_ENV_STEPS = 20_000
@@ -32,7 +33,7 @@ def test_the_camera_agent_reaches_a_greedy_mean_of_475(ray_for_module: dict) -> 
             f"not solved within {BUDGET_ENV_STEPS:,} env steps; best greedy mean "
             f"{result.best_eval_return:.1f}\n{result.history.to_string()}"
         )
-        assert result.best_eval_return >= 475.0
+        assert result.best_eval_return >= REWARD_THRESHOLD
         assert settings.eval_episodes == 20
         assert result.env_steps <= settings.max_env_steps + settings.steps_per_iteration
     finally:
@@ -56,7 +57,7 @@ def test_the_recorded_ablation_is_complete_and_says_what_notebook_07_says() -> N
     for record in records:
         evaluations = [v for v in record["curve"]["eval_return_mean"] if v is not None]
         assert record["best_eval_return"] == max(evaluations)
-        assert record["solved"] == (record["best_eval_return"] >= 475.0)
+        assert record["solved"] == (record["best_eval_return"] >= REWARD_THRESHOLD)
         assert record["env_steps"] == record["curve"]["env_steps"][-1]
         if not record["solved"]:
             assert record["env_steps"] >= content["budget_env_steps"]

@@ -22,7 +22,7 @@ from course_utils.checkers.models import (
     check_branch_config,
     check_catalog,
     check_dict_encoder,
-    check_dqn_config,
+    check_model_config,
 )
 from course_utils.envs import ENV_ID, dict_observation_space
 from course_utils.models import DictDQNCatalog, configure_model, dict_encoder_config
@@ -349,7 +349,7 @@ def dqn_config(model_config=MODEL_CONFIG, catalog=RightCatalog) -> DQNConfig:
 
 
 def check_config(answer, capsys):
-    result = check_dqn_config(answer, env_id=ENV_ID, exercise="Exercise 3.4", **WIDTHS)
+    result = check_model_config(answer, env_id=ENV_ID, exercise="Exercise 3.4", **WIDTHS)
     return result, printed(capsys)
 
 
@@ -407,7 +407,6 @@ def test_config_none_falls_back_to_configure_model(capsys):
         (dqn_config({"branch_hiddens": [32], "trunk_hidden": [256]}), "mean 'trunk_hiddens'?"),
         (dqn_config({**MODEL_CONFIG, "head_hiddens": []}), "mean 'head_fcnet_hiddens'?"),
         (dqn_config({"fcnet_hiddens": [64, 256]}), "sets 'fcnet_hiddens'"),
-        (dqn_config({"branch_hiddens": [32]}), "model_config has no 'trunk_hiddens'"),
         (
             dqn_config({**MODEL_CONFIG, "head_fcnet_hiddens": [64]}),
             "model_config['head_fcnet_hiddens'] is [64]",
@@ -427,5 +426,17 @@ def test_config_mistakes_get_their_message(answer, message, capsys):
     result, out = check_config(answer, capsys)
     assert "Exercise 3.4: not quite." in out
     assert message in out
+    assert FALLBACK in out
+    assert result is not answer and result.rl_module_spec.catalog_class is DictDQNCatalog
+
+
+def test_config_missing_key_names_the_default_that_applies(capsys):
+    """A left-out width key reads its default: wrong when the settings ask for other widths."""
+    answer = dqn_config({"branch_hiddens": [32]})
+    widths = {**WIDTHS, "trunk_hiddens": (64,)}
+    result = check_model_config(answer, env_id=ENV_ID, exercise="Exercise 3.4", **widths)
+    out = printed(capsys)
+    assert "Exercise 3.4: not quite." in out
+    assert "model_config has no 'trunk_hiddens'" in out
     assert FALLBACK in out
     assert result is not answer and result.rl_module_spec.catalog_class is DictDQNCatalog

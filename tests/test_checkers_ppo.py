@@ -95,7 +95,7 @@ def test_catalog_none_falls_back(capsys):
 
 # --- Exercise 8.2: the PPOConfig chain -------------------------------------------------------
 
-SETTINGS = PPOSettings(lr=5e-4, train_batch_size=1_000, num_epochs=4, seed=2)
+SETTINGS = PPOSettings(lr=5e-4, steps_per_iteration=1_000, num_epochs=4, seed=2)
 """Explicit values, so the tests do not move when the course's defaults are tuned."""
 
 
@@ -112,7 +112,7 @@ def learner_chain(settings: PPOSettings, **changes) -> PPOConfig:
         "clip_param": settings.clip_param,
         "vf_loss_coeff": settings.vf_loss_coeff,
         "entropy_coeff": settings.entropy_coeff,
-        "train_batch_size_per_learner": settings.train_batch_size,
+        "train_batch_size_per_learner": settings.steps_per_iteration,
         "minibatch_size": settings.minibatch_size,
         "num_epochs": settings.num_epochs,
         "grad_clip": settings.grad_clip,

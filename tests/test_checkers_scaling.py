@@ -26,7 +26,7 @@ SETTINGS = DQNSettings(
     num_env_runners=2,
     num_envs_per_env_runner=8,
     rollout_fragment_length=8,
-    train_batch_size=64,
+    minibatch_size=64,
     training_intensity=32.0,
 )
 

@@ -17,7 +17,7 @@ from ray.rllib.utils.metrics import (
 
 from course_utils.checkers.training import (
     CAPTURED_RESULTS,
-    CONFIG_FIELDS,
+    COMPARED_FIELDS,
     EPSILON_TARGET,
     check_dqn_config,
     check_epsilon_schedule,
@@ -37,7 +37,7 @@ from course_utils.training import DQNSettings, build_config
 # Explicit values, so the tests do not move when the course's defaults are tuned.
 SETTINGS = DQNSettings(
     max_env_steps=40_000,
-    train_batch_size=128,
+    minibatch_size=128,
     training_intensity=16.0,
     rollout_fragment_length=8,
     num_envs_per_env_runner=8,
@@ -141,7 +141,7 @@ def test_updates_mistakes_get_their_message(answer, message, capsys):
 def test_updates_reject_settings_below_the_native_ratio():
     with pytest.raises(ValueError, match="samples 4 rounds per update"):
         updates_per_training_step(
-            DQNSettings(train_batch_size=32, training_intensity=0.125, rollout_fragment_length=8)
+            DQNSettings(minibatch_size=32, training_intensity=0.125, rollout_fragment_length=8)
         )
 
 
@@ -161,7 +161,7 @@ def learner_chain(
         "gamma": settings.gamma,
         "n_step": settings.n_step,
         "grad_clip": settings.grad_clip,
-        "train_batch_size_per_learner": settings.train_batch_size,
+        "train_batch_size_per_learner": settings.minibatch_size,
         "training_intensity": settings.training_intensity,
         "target_network_update_freq": settings.target_network_update_freq,
         "num_steps_sampled_before_learning_starts": settings.learning_starts,
@@ -206,7 +206,7 @@ def test_config_written_by_hand_passes(capsys):
     answer = learner_chain(CONFIG_SETTINGS)
     assert check_dqn_config(answer, exercise="Exercise 4.1", settings=CONFIG_SETTINGS) is answer
     assert printed(capsys) == (
-        f"Exercise 4.1: correct. all {len(CONFIG_FIELDS)} fields and the network match "
+        f"Exercise 4.1: correct. all {len(COMPARED_FIELDS)} fields and the network match "
         "build_config(settings): CourseDQN on CartPoleWithDict-v1, with the dict encoder.\n"
     )
 

@@ -17,8 +17,9 @@ from helpers import exported_policy_file
 
 from course_utils import camera_env
 from course_utils.__main__ import build_parser, main
-from course_utils.evaluation import load_policy
-from course_utils.training import DQNSettings, default_settings, setting_docs, settings_from_args
+from course_utils.deployment import load_policy
+from course_utils.settings import setting_docs, settings_from_args
+from course_utils.training import FAST_DQN, DQNSettings, default_settings
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -127,8 +128,11 @@ def test_bad_arguments_are_refused_by_the_parser(args, message, capsys):
 Setting = bool | int | float | str | tuple[int, ...]
 
 
-def changed(value: Setting) -> Setting:
-    """A valid value other than the default, of the same type (an env id: the camera env's)."""
+def changed(value: Setting | None) -> Setting:
+    """A valid value other than the default, of the same type (an env id: the camera env's;
+    the target return, None by default: a number)."""
+    if value is None:
+        return 400.0
     if isinstance(value, str):
         return camera_env.ENV_ID
     if isinstance(value, bool):
@@ -153,7 +157,8 @@ def option(name: str, value: Setting) -> list[str]:
 def parse_train(*words: str) -> DQNSettings:
     """The settings ``python -m course_utils train --out x WORDS`` would train with."""
     parser = build_parser()
-    return settings_from_args(parser.parse_args(["train", "--out", "x", *words]), parser)
+    args = parser.parse_args(["train", "--out", "x", *words])
+    return settings_from_args(DQNSettings, args, parser, FAST_DQN)
 
 
 def test_every_setting_is_an_option_that_round_trips():
@@ -187,7 +192,7 @@ def test_train_help_lists_every_setting_with_its_docstring(capsys):
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
     unwrapped = "".join(out.split())  # argparse wraps lines, also after hyphens
-    for name, doc in setting_docs().items():
+    for name, doc in setting_docs(DQNSettings).items():
         assert f"--{name.replace('_', '-')} " in out, name
         assert "".join(doc.split()) in unwrapped, name
 
@@ -316,9 +321,22 @@ def makefile_recipe(target: str) -> list[str]:
     return recipe
 
 
-def test_test_command_runs_what_make_test_runs(monkeypatch, capsys):
-    """``test`` runs ruff check, ruff format --check and pytest, in make test's order, with
-    pytest in fast mode; ``--dry-run`` prints them, one ``$`` line each."""
+@pytest.mark.parametrize(
+    ("target", "command"),
+    [
+        ("lab", "$(BIN)/python -m course_utils lab --port $(LAB_PORT)"),
+        ("test", "$(BIN)/python -m course_utils test"),
+    ],
+)
+def test_make_lab_and_make_test_call_the_command_line(target, command):
+    """The Makefile's lab and test recipes are the command line's lab and test: one source
+    for what they run."""
+    assert makefile_recipe(target) == [command]
+
+
+def test_test_command_runs_ruff_then_pytest_in_fast_mode(monkeypatch, capsys):
+    """``test`` runs ruff check, ruff format --check and pytest, in that order, with pytest
+    in fast mode; ``--dry-run`` prints them, one ``$`` line each."""
     from course_utils import __main__ as cli
 
     runs = []
@@ -327,15 +345,25 @@ def test_test_command_runs_what_make_test_runs(monkeypatch, capsys):
     ((commands, options),) = runs
     words = [command[2:] for command in commands]  # after "python -m"
     assert words == [["ruff", "check", "."], ["ruff", "format", "--check", "."], ["pytest"]]
-    make_words = [
-        line.split("$(BIN)/")[-1].replace("python -m ", "") for line in makefile_recipe("test")
-    ]
-    assert make_words == [" ".join(w) for w in words]
+    assert all(command[:2] == [sys.executable, "-m"] for command in commands)
     assert options["env"]["COURSE_FAST"] == "1" and not options["dry_run"]
     monkeypatch.undo()
     assert main(["test", "--dry-run"]) == 0
     printed = capsys.readouterr().out.splitlines()
     assert [line.split(" -m ", 1)[1] for line in printed] == [" ".join(w) for w in words]
+
+
+def test_lab_and_test_commands_import_neither_ray_nor_torch():
+    """``lab`` and ``test`` start without Ray or torch: importing them fails here, and the
+    commands still print what they run."""
+    code = (
+        "import sys; sys.modules['ray'] = None; sys.modules['torch'] = None; "
+        "from course_utils.__main__ import main; "
+        "assert main(['test', '--dry-run']) == 0; assert main(['lab', '--dry-run']) == 0"
+    )
+    completed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert completed.returncode == 0, completed.stderr
+    assert "-m pytest" in completed.stdout and "-m jupyterlab" in completed.stdout
 
 
 def test_run_commands_stops_at_the_first_failure(capsys):
@@ -348,24 +376,16 @@ def test_run_commands_stops_at_the_first_failure(capsys):
     assert "should not run" not in capsys.readouterr().out
 
 
-def test_lab_command_has_make_labs_options():
-    """``lab`` passes JupyterLab the options ``make lab``'s recipe passes (``make -n``)."""
-    import shlex
-
+def test_lab_command_serves_the_current_folder_without_a_browser(monkeypatch):
+    """``lab`` gives JupyterLab the current folder, the port, no browser, and --allow-root
+    only as root (Jupyter refuses root unless told)."""
     from course_utils.__main__ import lab_command
 
-    env = {k: v for k, v in os.environ.items() if k not in {"MAKEFLAGS", "MFLAGS", "MAKELEVEL"}}
-    dry_run = subprocess.run(
-        ["make", "--no-print-directory", "--dry-run", "--old-file=.venv/.installed", "lab"],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=30,
-    )
-    (line,) = [line for line in dry_run.stdout.splitlines() if "jupyter lab" in line]
-    assert lab_command(8888)[3:] == shlex.split(line)[2:]
+    options = ["--notebook-dir=.", "--port=8888", "--ServerApp.open_browser=False"]
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    assert lab_command(8888) == [sys.executable, "-m", "jupyterlab", *options]
+    monkeypatch.setattr(os, "geteuid", lambda: 0)
+    assert lab_command(8888) == [sys.executable, "-m", "jupyterlab", *options, "--allow-root"]
 
 
 def test_lab_serves_the_current_folder(tmp_path):

@@ -1,4 +1,4 @@
-"""Tests of the network description (course_utils.models) and its drawing (course_utils.diagram)."""
+"""Tests of the network description and its drawing (course_utils.diagram)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,7 @@ from matplotlib.patches import FancyBboxPatch
 from ray.rllib.core import DEFAULT_MODULE_ID
 from torch import nn
 
-from course_utils.diagram import draw_network_diagram
-from course_utils.models import count_params, describe_network, layer_lines
+from course_utils.diagram import count_params, describe_network, draw_network_diagram, layer_lines
 from course_utils.training import DQNSettings, build_config, build_module
 
 # Explicit widths, so the counts below do not move when the course's defaults are tuned.

@@ -28,7 +28,7 @@ def quick_settings(**overrides) -> DQNSettings:
     """Settings that reach learner updates within the first short iteration."""
     return dataclasses.replace(
         DQNSettings(),
-        **{"learning_starts": 64, "steps_per_iteration": 256, "train_batch_size": 32} | overrides,
+        **{"learning_starts": 64, "steps_per_iteration": 256, "minibatch_size": 32} | overrides,
     )
 
 

@@ -442,6 +442,72 @@ def test_module_docstring_examples_run(variant: EnvUnderTest) -> None:
     assert results.failed == 0
 
 
+# --- The course's env registry ----------------------------------------------------------------
+
+
+def test_every_course_env_is_registered_with_the_reward_threshold() -> None:
+    """Each id of COURSE_ENVS is registered with REWARD_THRESHOLD (CartPole-v1's 475), and
+    reward_threshold reads it back from the spec."""
+    assert envs.REWARD_THRESHOLD == gym.spec("CartPole-v1").reward_threshold == 475.0
+    assert set(envs.COURSE_ENVS) == {envs.ENV_ID, envs.CAMERA_ENV_ID, envs.NO_CAMERA_ENV_ID}
+    assert (camera_env.ENV_ID, camera_env.NO_CAMERA_ENV_ID) == (
+        envs.CAMERA_ENV_ID,
+        envs.NO_CAMERA_ENV_ID,
+    )
+    for env_id in envs.COURSE_ENVS:
+        assert gym.spec(env_id).reward_threshold == envs.REWARD_THRESHOLD
+        assert envs.reward_threshold(env_id) == envs.REWARD_THRESHOLD
+
+
+def test_reward_threshold_of_another_env_and_of_one_without_a_threshold() -> None:
+    """Any Gymnasium id works; a spec without a threshold raises, naming the id and the fix."""
+    assert envs.reward_threshold("CartPole-v1") == 475.0
+    assert envs.reward_threshold("Acrobot-v1") == gym.spec("Acrobot-v1").reward_threshold
+    env_id = "CourseTestNoThreshold-v0"
+    gym.register(id=env_id, entry_point="course_utils.envs:CartPoleWithDict")
+    try:
+        with pytest.raises(
+            ValueError, match=rf"'{env_id}' has no reward_threshold.*target_return.*gym.register"
+        ):
+            envs.reward_threshold(env_id)
+    finally:
+        del gym.registry[env_id]
+
+
+def test_register_course_env_registers_each_course_id_with_rllib() -> None:
+    """register_course_env puts each course id's creator in RLlib's registry; another id is
+    left to gym.make (nothing registered)."""
+    from ray.tune.registry import ENV_CREATOR, _global_registry
+
+    for env_id in envs.COURSE_ENVS:
+        envs.register_course_env(env_id)
+        assert _global_registry.contains(ENV_CREATOR, env_id), env_id
+    envs.register_course_env("CartPole-v1")
+    assert not _global_registry.contains(ENV_CREATOR, "CartPole-v1")
+
+
+def test_observation_space_of_each_course_env() -> None:
+    """observation_space makes the env once for its space, the camera ids included."""
+    assert envs.observation_space(envs.ENV_ID) == dict_observation_space()
+    assert envs.observation_space(envs.CAMERA_ENV_ID) == camera_env.camera_observation_space()
+    assert envs.observation_space(envs.NO_CAMERA_ENV_ID) == (
+        camera_env.no_camera_observation_space()
+    )
+
+
+def test_envs_does_not_import_camera_env() -> None:
+    """camera_env builds on envs, so envs names it in COURSE_ENVS without importing it; the
+    camera ids are registered with Gymnasium only once they are asked for."""
+    code = (
+        "import sys, gymnasium as gym; from course_utils import envs; "
+        "before = 'course_utils.camera_env' in sys.modules; "
+        "space = envs.observation_space(envs.CAMERA_ENV_ID); "
+        "print(before, 'course_utils.camera_env' in sys.modules, sorted(space))"
+    )
+    output = _run_python(code).stdout.strip()
+    assert output == "False True ['camera', 'motion', 'previous_action']"
+
+
 # --- The dict CartPole's own observation ------------------------------------------------------
 
 

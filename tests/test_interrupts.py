@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 from jupyter_client.manager import start_new_kernel
 
-from course_utils.training import HISTORY_FILE, stop_on_signals
+from course_utils.run import HISTORY_FILE, stop_on_signals
 
 BUDGET = 6_000
 """Env steps of the command-line runs; fast mode trains 500 per iteration."""

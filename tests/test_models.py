@@ -31,9 +31,13 @@ from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
 from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
 from ray.rllib.utils.torch_utils import convert_to_torch_tensor
 
+from course_utils.diagram import count_params, describe_network
 from course_utils.dqn import _as_loss_columns
 from course_utils.envs import ENV_ID, dict_observation_space
+from course_utils.evaluation import takes_flat_observations
 from course_utils.models import (
+    DEFAULT_BRANCH_HIDDENS,
+    DEFAULT_TRUNK_HIDDENS,
     DICT_ENCODER_KEYS,
     SUPPORTED_SUBSPACES,
     ConvertedInputEncoderConfig,
@@ -47,13 +51,12 @@ from course_utils.models import (
     branch_config,
     build_module_from_config,
     configure_model,
-    count_params,
     default_conv_filters,
-    describe_network,
     dict_catalog_for,
     dict_encoder_catalog,
     dict_encoder_config,
     flatten_observations_connector,
+    module_of_config,
     rl_module_spaces,
 )
 from course_utils.replay import DictReplayBuffer
@@ -319,6 +322,37 @@ def test_module_from_a_fresh_config_with_the_dict_model():
         env.close()
     assert isinstance(module.encoder, DictEncoder)
     assert module.observation_space == dict_observation_space()
+
+
+def test_module_of_config_builds_the_network_training_uses():
+    """The learner's config and build_config's build the same module, dict or flattened."""
+    for flatten in (False, True):
+        settings = DQNSettings(flatten=flatten, trunk_hiddens=(32,))
+        module = module_of_config(build_config(settings))
+        assert str(module) == str(build_module(settings))
+        assert takes_flat_observations(module) is flatten
+
+
+@pytest.mark.parametrize("flatten", [False, True], ids=["dict", "flat"])
+def test_configure_model_without_widths_builds_the_encoder_training_trains(flatten):
+    """One source of the default widths: configure_model() without widths, dict_encoder_config
+    without them, and DQNSettings' defaults give the same encoder, layer by layer."""
+    settings = DQNSettings(flatten=flatten)
+    assert (settings.branch_hiddens, settings.trunk_hiddens) == (
+        DEFAULT_BRANCH_HIDDENS,
+        DEFAULT_TRUNK_HIDDENS,
+    )
+    config = DQNConfig().environment(ENV_ID).training(dueling=settings.dueling)
+    configured = module_of_config(
+        configure_model(config, dict_observation_space(), flatten=flatten)
+    )
+    trained = describe_network(build_module(settings))
+    assert describe_network(configured) == trained
+    if not flatten:
+        concat = 2 * DEFAULT_BRANCH_HIDDENS[-1]  # the cart's and the pole's branch
+        assert trained.encoder.layers == (f"Linear {concat}→{DEFAULT_TRUNK_HIDDENS[0]}, ReLU",)
+        encoder = dict_encoder_config(dict_observation_space(), {}).build()
+        assert str(encoder) == str(configured.encoder)
 
 
 def quick_settings(**overrides) -> DQNSettings:

@@ -12,7 +12,6 @@ import os
 import re
 import secrets
 import shlex
-import socket
 import subprocess
 import sys
 import time
@@ -26,6 +25,8 @@ import pytest
 import yaml
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
+
+from course_utils.cluster import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = ROOT / "pyproject.toml"
@@ -177,22 +178,18 @@ def test_pinned_extras_are_installed() -> None:
     assert not problems, "\n".join(problems)
 
 
-def _free_loopback_port() -> int:
-    """Returns a TCP port that is free on 127.0.0.1 right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def _make_lab_command(port: int) -> list[str]:
-    """Returns the command ``make lab`` runs, as make itself expands it, for ``port``.
+    """Returns the JupyterLab command ``make lab`` ends up running, for ``port``.
+
+    ``make lab`` runs ``python -m course_utils lab --port PORT``, as make itself expands it
+    (``$(BIN)`` pointing at this interpreter's scripts folder); that command's ``--dry-run``
+    prints the JupyterLab command it starts.
 
     Args:
         port: The value given to the Makefile's ``LAB_PORT``.
 
     Returns:
-        The argument list of the recipe's ``jupyter lab`` line, with ``$(BIN)`` pointing at
-        this interpreter's scripts folder.
+        The argument list of that JupyterLab command.
     """
     env = {k: v for k, v in os.environ.items() if k not in {"MAKEFLAGS", "MFLAGS", "MAKELEVEL"}}
     dry_run = subprocess.run(
@@ -213,9 +210,24 @@ def _make_lab_command(port: int) -> list[str]:
         check=True,
         timeout=30,
     )
-    lines = [line for line in dry_run.stdout.splitlines() if "jupyter lab" in line]
-    assert len(lines) == 1, f"expected one `jupyter lab` line in `make -n lab`:\n{dry_run.stdout}"
-    return shlex.split(lines[0])
+    lines = [line for line in dry_run.stdout.splitlines() if "-m course_utils lab" in line]
+    assert len(lines) == 1, (
+        f"expected one `course_utils lab` line in `make -n lab`:\n{dry_run.stdout}"
+    )
+    cli = subprocess.run(
+        [*shlex.split(lines[0]), "--dry-run"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    )
+    commands = [
+        line.removeprefix("$ ") for line in cli.stdout.splitlines() if line.startswith("$ ")
+    ]
+    assert len(commands) == 1, f"expected one command from `lab --dry-run`:\n{cli.stdout}"
+    return shlex.split(commands[0])
 
 
 def _get_json(url: str) -> Any:
@@ -247,10 +259,12 @@ def _wait_for_contents(url: str, server: subprocess.Popen[bytes], timeout: float
 
 
 def test_make_lab_serves_the_course_folders(tmp_path: Path) -> None:
-    """`make lab`'s jupyter serves notebooks/, solutions/ and course_utils/, then stops."""
+    """`make lab`'s jupyter serves notebooks/, solutions/ and course_utils/, then stops.
+
+    As root (containers, CI) this passes only if the command line adds ``--allow-root``."""
     for folder in ("notebooks", "solutions", "course_utils"):
         assert (ROOT / folder).is_dir(), f"{folder}/ is missing from the repository"
-    port = _free_loopback_port()
+    port = free_port()
     token = secrets.token_hex(16)
     command = [
         *_make_lab_command(port),
@@ -258,8 +272,6 @@ def test_make_lab_serves_the_course_folders(tmp_path: Path) -> None:
         f"--IdentityProvider.token={token}",
         "--ServerApp.port_retries=0",  # fail rather than answer on another port
     ]
-    if os.geteuid() == 0:  # containers and CI run as root, which jupyter refuses by default
-        command.append("--allow-root")
     log_path = tmp_path / "jupyter.log"
     env = {**os.environ, "JUPYTER_RUNTIME_DIR": str(tmp_path / "runtime")}
     with log_path.open("wb") as log:

@@ -11,17 +11,14 @@ from helpers import ppo_module, run_without_ray, sampled_observations
 from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
 
-from course_utils.envs import ENV_ID, dict_observation_space
-from course_utils.evaluation import (
-    evaluate_module,
-    export_policy,
-    load_policy,
-    module_action_scores,
-    module_policy,
-)
-from course_utils.models import DictEncoder, DictPPOCatalog, count_params
+from course_utils.deployment import export_policy, load_policy
+from course_utils.diagram import count_params
+from course_utils.envs import ENV_ID, REWARD_THRESHOLD, dict_observation_space
+from course_utils.evaluation import evaluate_module, module_action_scores, module_policy
+from course_utils.models import DictEncoder, DictPPOCatalog
 from course_utils.ppo import (
-    FAST_PPO_BUDGET,
+    FAST_PPO,
+    PPO_CONFIG,
     PPOSettings,
     build_ppo_algo,
     build_ppo_config,
@@ -29,10 +26,12 @@ from course_utils.ppo import (
     default_ppo_settings,
     train_ppo,
 )
-from course_utils.training import summary_line, train
+from course_utils.run import summary_line, train_loop
+from course_utils.settings import FAST_BUDGET, RunSettings
+from course_utils.training import train
 
 QUICK = PPOSettings(
-    train_batch_size=256,
+    steps_per_iteration=256,
     minibatch_size=64,
     num_epochs=2,
     max_env_steps=512,
@@ -51,7 +50,7 @@ def test_the_config_carries_the_settings_and_samples_in_this_process():
     config = build_ppo_config(settings)
     assert config.num_env_runners == 0  # PPOConfig's own default is 2
     assert (config.lr, config.num_epochs, config.entropy_coeff, config.seed) == (1e-3, 4, 0.01, 3)
-    assert config.train_batch_size_per_learner == settings.train_batch_size
+    assert config.train_batch_size_per_learner == settings.steps_per_iteration
     assert config.rl_module_spec.catalog_class is DictPPOCatalog
     assert config.model_config["vf_share_layers"] is True
     assert config.env == ENV_ID
@@ -62,7 +61,7 @@ def test_the_config_carries_the_settings_and_samples_in_this_process():
     [
         ("lr", 0.0, "lr must be > 0"),
         ("lambda_", 1.5, r"lambda_ must be in \(0, 1\]"),
-        ("minibatch_size", 4096, "minibatch_size .* is larger than train_batch_size"),
+        ("minibatch_size", 4096, "minibatch_size .* is larger than steps_per_iteration"),
         ("entropy_coeff", -0.1, "entropy_coeff must be >= 0"),
     ],
 )
@@ -81,10 +80,51 @@ def test_fast_mode_changes_budgets_only(monkeypatch):
         for field in dataclasses.fields(PPOSettings)
         if getattr(fast, field.name) != getattr(full, field.name)
     }
-    assert changed == set(FAST_PPO_BUDGET)
+    assert changed == set(FAST_BUDGET | FAST_PPO)
     assert fast.seed == 2
     with pytest.raises(TypeError, match="Unknown PPOSettings field"):
         default_ppo_settings(learning_rate=1e-3)
+
+
+def test_every_row_of_the_table_is_in_the_built_config():
+    """build_ppo_config applies PPO_CONFIG: each row's value is where its argument says."""
+    settings = PPOSettings(lr=1e-3, steps_per_iteration=1_000, lambda_=0.9, seed=2)
+    config = build_ppo_config(settings)
+    for entry in PPO_CONFIG:
+        assert entry.read(config) == entry.value_for(settings), entry
+
+
+def test_every_field_goes_into_the_config_or_is_read_elsewhere():
+    """Each PPOSettings field is in PPO_CONFIG, or is the model's or the loop's, once."""
+    in_table = [name for entry in PPO_CONFIG for name in entry.settings]
+    assert len(in_table) == len(set(in_table)), "a field in two rows of PPO_CONFIG"
+    model = {"branch_hiddens", "trunk_hiddens", "head_hiddens", "vf_share_layers"}
+    loop = {field.name for field in dataclasses.fields(RunSettings)} - {"env_id", "seed"}
+    assert not set(in_table) & (model | loop)
+    assert set(in_table) | model | loop == {field.name for field in dataclasses.fields(PPOSettings)}
+
+
+@pytest.mark.parametrize(
+    "name",
+    sorted(
+        {field.name for field in dataclasses.fields(PPOSettings)}
+        - {field.name for field in dataclasses.fields(RunSettings)}
+    ),
+)
+def test_no_ppo_setting_is_silently_ignored(name):
+    """Changing any of PPO's own fields changes the built PPOConfig."""
+    settings = PPOSettings()
+    value = getattr(settings, name)
+    if isinstance(value, bool):
+        value = not value
+    elif isinstance(value, tuple):
+        value = (*value, 7)
+    elif isinstance(value, int):
+        value = value + 1
+    else:
+        value = value / 2 if value else 0.5
+    other = dataclasses.replace(settings, **{name: value})
+    assert build_ppo_config(other).to_dict() != build_ppo_config(settings).to_dict(), name
 
 
 def test_the_ppo_module_receives_dict_tensors_and_returns_logits_and_values():
@@ -147,8 +187,9 @@ def test_a_ppo_update_feeds_dicts_and_trains_every_branch(ray_for_module, shared
 
 
 def test_the_course_loop_trains_ppo_and_says_so(ray_for_module):
-    """train() runs PPO (the algorithm passed in), evaluates greedily, records the policy
-    loss, and its summary names PPO; without the algorithm it says what to pass."""
+    """train_loop runs PPO (the algorithm train_ppo built), evaluates greedily, records the
+    policy loss, and its summary names PPO; DQN's train() refuses PPOSettings and says what
+    to call, and train_loop does not start without an algorithm."""
     result = train_ppo(QUICK, progress=False)
     try:
         history = result.history
@@ -158,8 +199,10 @@ def test_the_course_loop_trains_ppo_and_says_so(ray_for_module):
         assert summary_line(result).startswith("PPO ")
     finally:
         result.algo.stop()
-    with pytest.raises(TypeError, match="pass the algorithm as algo"):
+    with pytest.raises(TypeError, match=r"For PPO call course_utils\.ppo\.train_ppo"):
         train(QUICK)
+    with pytest.raises(TypeError, match="algo"):
+        train_loop(settings=QUICK)
 
 
 def test_greedy_is_the_argmax_of_action_dist_inputs():
@@ -200,7 +243,7 @@ def test_the_exported_ppo_policy_runs_without_ray(tmp_path):
     output = run_without_ray(
         f"""
         import numpy as np
-        from course_utils.evaluation import load_policy
+        from course_utils.deployment import load_policy
         policy = load_policy({str(path)!r})
         observations = dict(np.load({str(tmp_path / "observations.npz")!r}))
         print(" ".join(map(str, policy(observations))))
@@ -218,7 +261,8 @@ LEARNING_SEEDS = (0, 1, 2, 3, 4)
 @pytest.mark.parametrize("seed", LEARNING_SEEDS)
 def test_default_ppo_settings_solve_dict_cartpole(ray_for_module, seed):
     """The learning claim for PPO: with the defaults (full mode), every validated seed reaches
-    a greedy mean return of at least 475 over 20 episodes within the env-step budget."""
+    a greedy mean return of at least the env's reward threshold (475) over 20 episodes within
+    the env-step budget."""
     settings = PPOSettings(seed=seed)  # Full-mode budgets whatever COURSE_FAST says.
     result = train_ppo(settings, progress=False)
     try:
@@ -226,6 +270,6 @@ def test_default_ppo_settings_solve_dict_cartpole(ray_for_module, seed):
             f"seed {seed} not solved within {settings.max_env_steps} env steps; best greedy "
             f"mean {result.best_eval_return:.1f}\n{result.history.to_string()}"
         )
-        assert result.best_eval_return >= 475.0
+        assert result.best_eval_return >= REWARD_THRESHOLD
     finally:
         result.algo.stop()

@@ -22,13 +22,16 @@ from ray.rllib.core.rl_module.rl_module import RLModule
 from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME
 
 from course_utils import pretrained
-from course_utils.evaluation import load_policy, module_q_values
+from course_utils.deployment import load_policy
+from course_utils.dqn import REPLAY_STATE
+from course_utils.envs import REWARD_THRESHOLD
+from course_utils.evaluation import module_q_values
 from course_utils.training import DQNSettings, restore
 
 MAX_SHIPPED_BYTES = 3_000_000
 """Largest size of the shipped agent on disk (policy, checkpoint, agent.json together)."""
 
-SOLVED = 475.0
+SOLVED = REWARD_THRESHOLD
 """CartPole-v1's bar, the course's target: a greedy mean return of at least this."""
 
 
@@ -58,22 +61,26 @@ def test_shipped_agent_was_made_with_the_current_defaults():
 
 
 def test_shipped_checkpoint_leaves_the_replay_buffer_out():
-    """The state of LEFT_OUT is not in the checkpoint; the network and counters are."""
+    """The state agent.json says is left out (the course's replay buffer) is not in the
+    checkpoint; the network and counters are."""
+    left_out = pretrained.info()["checkpoint_leaves_out"]
+    assert left_out == [REPLAY_STATE]
     with (pretrained.CHECKPOINT / "algorithm_state.pkl").open("rb") as file:
         state = pickle.load(file)
-    assert not set(pretrained.LEFT_OUT) & set(state)
+    assert not set(left_out) & set(state)
     assert (pretrained.CHECKPOINT / COMPONENT_LEARNER_GROUP / COMPONENT_LEARNER).is_dir()
 
 
 def test_shipped_policy_solves_without_ray():
     """In a fresh interpreter where importing Ray fails, the policy loads and solves 20
-    greedy episodes (mean return at least 475)."""
+    greedy episodes (mean return at least the reward threshold, 475)."""
     script = textwrap.dedent(
         """
         import sys
         sys.modules["ray"] = None  # any "import ray" now raises ImportError
         from course_utils import pretrained
-        from course_utils.evaluation import load_policy, run_greedy_episodes
+        from course_utils.deployment import load_policy
+        from course_utils.evaluation import run_greedy_episodes
         policy = load_policy(pretrained.POLICY)
         seed = pretrained.info()["greedy_seed"]
         print(run_greedy_episodes(policy, episodes=20, seed=seed).mean_return)

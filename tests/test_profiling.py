@@ -10,7 +10,7 @@ from course_utils.profiling import PHASES, profile_iteration
 from course_utils.training import DQNSettings, build_algo
 
 SHORT = DQNSettings(
-    learning_starts=64, steps_per_iteration=256, train_batch_size=32, training_intensity=4.0
+    learning_starts=64, steps_per_iteration=256, minibatch_size=32, training_intensity=4.0
 )
 """An iteration of 256 env steps with learner updates from the first sampling round on."""
 

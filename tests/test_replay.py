@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 
-from course_utils.replay import PRIORITY_EPSILON, DictReplayBuffer
+from course_utils.replay import PRIORITY_EPSILON, DictReplayBuffer, key_name
 
 GAMMA = 0.5
 
@@ -287,6 +287,36 @@ def test_bad_input_gets_a_clear_error(call, message):
         call(buffer)
 
 
+def test_a_nested_dict_keeps_its_structure_and_its_leaves_dtypes():
+    """A Dict inside the Dict (the multi-modal env's "status") comes back nested, each leaf
+    in its own dtype; a batch with another nesting is refused, naming the keys."""
+    buffer = DictReplayBuffer(10, seed=0)
+
+    def nested(t: int) -> dict:
+        return {"t": np.array([t], np.float32), "status": {"mode": np.int64(t % 3)}}
+
+    episode = SingleAgentEpisode(
+        observations=[nested(t) for t in range(5)],
+        actions=[0, 1, 0, 1],
+        rewards=[1.0] * 4,
+        terminated=True,
+        len_lookback_buffer=0,
+    )
+    assert buffer.add_episodes([episode]) == 4
+    batch = buffer.sample(20, n_step=1)
+    assert batch["obs"]["status"]["mode"].dtype == np.int64
+    np.testing.assert_array_equal(batch["obs"]["status"]["mode"], batch["obs"]["t"][:, 0] % 3)
+    flat = {"t": np.zeros((1, 1), np.float32), "mode": np.zeros(1, np.int64)}
+    with pytest.raises(ValueError, match=r"obs\['mode'\].*holds obs\['status'\]\['mode'\]"):
+        buffer.add(flat, np.zeros(1), np.zeros(1), flat, *np.zeros((2, 1), bool), episode_ids=[9])
+
+
+def test_key_name_names_nested_keys_and_the_root():
+    assert key_name(("status", "mode")) == "obs['status']['mode']"
+    assert key_name(("cart",), root="observations") == "observations['cart']"
+    assert key_name(()) == "obs"
+
+
 def test_a_flat_observation_is_stored_as_one_array():
     buffer = DictReplayBuffer(10, seed=0)
     episode = SingleAgentEpisode(
@@ -332,7 +362,7 @@ def test_an_image_key_is_stored_as_uint8_at_one_byte_per_pixel():
         [camera_chunk(0, 20, terminated=True), camera_chunk(1, 30, terminated=False)]
     )
     stored = buffer.get_state()["obs"]
-    assert stored[("camera",)].dtype == np.uint8 and stored[("camera",)].shape == (64, 32, 32, 1)
+    assert stored["camera"].dtype == np.uint8 and stored["camera"].shape == (64, 32, 32, 1)
     # obs and new_obs: 1,024 camera + 8 motion + 8 previous action bytes each; an int64
     # action, a float32 reward, two flags, two int64 bookkeeping numbers.
     assert buffer.bytes_per_transition == 2 * (1024 + 8 + 8) + 8 + 4 + 1 + 1 + 8 + 8 == 2110

@@ -1,36 +1,51 @@
-"""Settings, config building, the training loop, checkpoints, and the learning test."""
+"""DQN's settings, its config table, the training loop, checkpoints, and the learning test."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 
 import numpy as np
 import pytest
+from ray.rllib.algorithms.dqn import DQNConfig
 
-from course_utils.envs import dict_observation_space
+from course_utils import camera_env
+from course_utils.envs import ENV_ID, REWARD_THRESHOLD, dict_observation_space
 from course_utils.evaluation import module_q_values, stack_observations, takes_flat_observations
-from course_utils.training import (
+from course_utils.models import configure_model, module_of_config
+from course_utils.run import SETTINGS_FILE, summary_line
+from course_utils.settings import (
     FAST_BUDGET,
-    DQNSettings,
+    RunSettings,
     add_settings_arguments,
+    fast_mode,
+    setting_docs,
+    settings_table,
+)
+from course_utils.training import (
+    DQN_CONFIG,
+    FAST_DQN,
+    DQNSettings,
     build_config,
     build_module,
     default_settings,
-    fast_mode,
-    module_of_config,
     restore,
-    setting_docs,
-    settings_table,
-    summary_line,
+    resume,
     train,
 )
+
+MODEL_FIELDS = {"flatten", "branch_hiddens", "trunk_hiddens", "head_hiddens"}
+"""The DQNSettings fields configure_model reads."""
+
+LOOP_FIELDS = {field.name for field in dataclasses.fields(RunSettings)} - {"env_id", "seed"}
+"""The fields only the loop reads (env_id and seed reach the config too)."""
 
 
 def test_every_setting_has_a_docstring():
     """Each hyperparameter explains itself; the table notebooks show pairs value and reason."""
-    docs = setting_docs()
+    docs = setting_docs(DQNSettings)
     assert set(docs) == {field.name for field in dataclasses.fields(DQNSettings)}
     assert docs["gamma"].startswith("Discount")
     table = settings_table(DQNSettings(lr=5e-4))
@@ -42,7 +57,7 @@ def test_every_setting_has_a_docstring():
     ("field", "value", "pattern"),
     [
         ("lr", 0.0, "lr must be > 0"),
-        ("train_batch_size", -1, "train_batch_size must be > 0"),
+        ("minibatch_size", -1, "minibatch_size must be > 0"),
         ("gamma", 1.5, r"gamma must be in \(0, 1\]"),
         ("epsilon_end", 0.5, "epsilon_end <= epsilon_start"),
         ("num_env_runners", -1, "num_env_runners must be >= 0"),
@@ -67,7 +82,7 @@ def test_unknown_override_lists_the_known_fields():
 def test_excluding_a_setting_that_does_not_exist_names_it():
     """A typo in add_settings_arguments' exclude is an error, not a silently offered option."""
     with pytest.raises(ValueError, match=r"exclude names \['sed'\].*'seed'"):
-        add_settings_arguments(argparse.ArgumentParser(), exclude=("sed",))
+        add_settings_arguments(argparse.ArgumentParser(), DQNSettings, exclude=("sed",))
 
 
 def test_fast_mode_changes_budgets_only(monkeypatch):
@@ -83,7 +98,7 @@ def test_fast_mode_changes_budgets_only(monkeypatch):
         for f in dataclasses.fields(DQNSettings)
         if getattr(fast, f.name) != getattr(full, f.name)
     }
-    assert differing == set(FAST_BUDGET)
+    assert differing == set(FAST_BUDGET | FAST_DQN)
     assert fast.max_env_steps < full.max_env_steps
     monkeypatch.setenv("COURSE_FAST", "1")
     assert default_settings(max_env_steps=7_000).max_env_steps == 7_000
@@ -91,10 +106,10 @@ def test_fast_mode_changes_budgets_only(monkeypatch):
 
 def test_build_config_carries_the_settings():
     """The DQNConfig holds the dataclass's values where RLlib reads them."""
-    settings = DQNSettings(lr=3e-4, train_batch_size=64, n_step=2, seed=5, prioritized_replay=True)
+    settings = DQNSettings(lr=3e-4, minibatch_size=32, n_step=2, seed=5, prioritized_replay=True)
     config = build_config(settings)
     assert config.lr == 3e-4
-    assert config.train_batch_size_per_learner == 64
+    assert config.train_batch_size_per_learner == 32
     assert config.n_step == 2
     assert config.seed == 5
     assert config.replay_buffer_config["type"] == "PrioritizedEpisodeReplayBuffer"
@@ -103,6 +118,66 @@ def test_build_config_carries_the_settings():
         (settings.epsilon_decay_steps, settings.epsilon_end),
     ]
     assert config.model_config["trunk_hiddens"] == list(settings.trunk_hiddens)
+
+
+def test_every_row_of_the_table_is_in_the_built_config():
+    """build_config applies DQN_CONFIG: each row's value is where its argument's name says,
+    for the defaults and for prioritised replay (whose buffer config RLlib completes)."""
+    for settings in (DQNSettings(), DQNSettings(prioritized_replay=True, seed=3)):
+        config = build_config(settings)
+        for entry in DQN_CONFIG:
+            assert entry.read(config) == entry.value_for(settings), entry
+
+
+def test_every_field_goes_into_the_config_or_is_read_elsewhere():
+    """Each DQNSettings field is in DQN_CONFIG, or is the model's, the algorithm class's
+    (course_replay) or the loop's; none is in two of those places."""
+    in_table = [name for entry in DQN_CONFIG for name in entry.settings]
+    assert len(in_table) == len(set(in_table)), "a field in two rows of DQN_CONFIG"
+    elsewhere = MODEL_FIELDS | {"course_replay"} | LOOP_FIELDS
+    assert not set(in_table) & elsewhere
+    assert set(in_table) | elsewhere == {field.name for field in dataclasses.fields(DQNSettings)}
+
+
+def changed_value(settings: DQNSettings, name: str):
+    """A valid value of field ``name`` other than its value in ``settings``."""
+    value = getattr(settings, name)
+    if isinstance(value, str):
+        return camera_env.NO_CAMERA_ENV_ID
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, tuple):
+        return (*value, 7)
+    if isinstance(value, int):
+        return value + 1
+    return value / 2
+
+
+@pytest.mark.parametrize(
+    "name",
+    [field.name for field in dataclasses.fields(DQNSettings) if field.name not in LOOP_FIELDS],
+)
+def test_no_setting_is_silently_ignored_by_build_config(name):
+    """Changing any field that is not the loop's changes the built DQNConfig."""
+    settings = DQNSettings()
+    other = dataclasses.replace(settings, **{name: changed_value(settings, name)})
+    before, after = build_config(settings), build_config(other)
+    # to_dict() holds every setting of the config but the algorithm class.
+    assert (after.algo_class, after.to_dict()) != (before.algo_class, before.to_dict()), name
+
+
+def test_configure_model_defaults_build_the_network_training_builds():
+    """configure_model without widths gives the module build_module(DQNSettings()) builds,
+    layer by layer: one source for the default widths."""
+    config = configure_model(DQNConfig().environment(ENV_ID), dict_observation_space())
+    by_default = module_of_config(config)
+    trained = build_module(DQNSettings())
+    shapes = [(name, tuple(p.shape)) for name, p in by_default.named_parameters()]
+    assert shapes == [(name, tuple(p.shape)) for name, p in trained.named_parameters()]
+    assert [type(layer) for layer in by_default.modules()] == [
+        type(layer) for layer in trained.modules()
+    ]
+    assert str(by_default) == str(trained)
 
 
 def test_module_of_config_builds_the_network_training_uses():
@@ -221,6 +296,26 @@ def test_ctrl_c_keeps_history_and_writes_a_usable_checkpoint(ray_for_module, tmp
     restored.stop()
 
 
+def test_settings_json_is_a_flat_dict_of_the_fields(short_run):
+    """The run's settings.json holds each field by name, as resume reads it back."""
+    result, out, _ = short_run
+    saved = json.loads((out / SETTINGS_FILE).read_text())
+    assert saved == json.loads(json.dumps(dataclasses.asdict(result.settings)))
+    assert DQNSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}) == (
+        result.settings
+    )
+
+
+def test_resume_refuses_settings_of_another_course_version(tmp_path):
+    """A settings.json with a field DQNSettings no longer has (train_batch_size, renamed
+    minibatch_size) is refused by name, not silently trained with the default."""
+    saved = dataclasses.asdict(DQNSettings()) | {"train_batch_size": 64}
+    (tmp_path / SETTINGS_FILE).write_text(json.dumps(saved))
+    (tmp_path / "history.csv").write_text("iteration,env_steps\n")
+    with pytest.raises(ValueError, match=r"\['train_batch_size'\].*another version"):
+        resume(tmp_path)
+
+
 def test_restore_of_a_wrong_folder_says_what_to_pass(tmp_path):
     """Restoring from a folder without a checkpoint names the folder train() writes."""
     with pytest.raises(FileNotFoundError, match="checkpoint"):
@@ -235,7 +330,8 @@ LEARNING_SEEDS = (0, 1, 2, 3, 4)
 @pytest.mark.parametrize("seed", LEARNING_SEEDS)
 def test_default_settings_solve_dict_cartpole(ray_for_module, seed):
     """The learning claim: with the course defaults (full mode), every validated seed reaches
-    a greedy mean return of at least 475 over 20 episodes within the env-step budget."""
+    a greedy mean return of at least the env's reward threshold (475) over 20 episodes within
+    the env-step budget."""
     settings = DQNSettings(seed=seed)  # Full-mode budgets whatever COURSE_FAST says.
     result = train(settings, progress=False)
     try:
@@ -243,7 +339,7 @@ def test_default_settings_solve_dict_cartpole(ray_for_module, seed):
             f"seed {seed} not solved within {settings.max_env_steps} env steps; best greedy "
             f"mean {result.best_eval_return:.1f}\n{result.history.to_string()}"
         )
-        assert result.best_eval_return >= 475.0
+        assert result.best_eval_return >= REWARD_THRESHOLD
         assert result.env_steps <= settings.max_env_steps + settings.steps_per_iteration
     finally:
         result.algo.stop()

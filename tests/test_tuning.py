@@ -15,13 +15,18 @@ import pytest
 from ray import tune
 
 from course_utils.dqn import CourseDQN
-from course_utils.training import FAST_BUDGET, DQNSettings, build_config
+from course_utils.envs import ENV_ID, REWARD_THRESHOLD
+from course_utils.settings import FAST_BUDGET
+from course_utils.training import DQN_CONFIG, DQNSettings, build_config
 from course_utils.tuning import (
+    ENV_STEPS,
     EVAL_RETURN,
     SWEEP_MAX_ENV_STEPS,
     SWEEP_NAME,
     SWEEPABLE,
     grid_config,
+    make_tuner,
+    results_table,
     seed_replay_on_init,
     sweep_base_config,
     sweep_settings,
@@ -37,6 +42,42 @@ def test_every_sweepable_setting_names_its_rllib_config_entry():
         assert getattr(config, entry) == getattr(SETTINGS, field), field
 
 
+def test_sweepable_settings_are_the_tables_numeric_training_rows():
+    """SWEEPABLE is read from DQN_CONFIG: every row of DQNConfig.training(...) that takes a
+    number from one field as it is, and nothing else (no hand-written copy)."""
+    rows = {entry.setting: entry for entry in DQN_CONFIG}
+    for field, argument in SWEEPABLE.items():
+        assert rows[field].method == "training" and rows[field].argument == argument
+    assert {"lr", "gamma", "n_step", "minibatch_size", "learning_starts"} <= set(SWEEPABLE)
+    assert not {"dueling", "double_q", "seed", "epsilon_start", "trunk_hiddens"} & set(SWEEPABLE)
+
+
+def test_the_tuner_stops_at_the_budget_or_the_envs_reward_threshold(monkeypatch, tmp_path):
+    """Without a target_return, the sweep stops a trial at the env's reward_threshold."""
+    made = []
+    monkeypatch.setattr(tune, "Tuner", lambda trainable, **kwargs: made.append(kwargs))
+    make_tuner(sweep_base_config(SETTINGS), settings=SETTINGS, storage_path=tmp_path)
+    (kwargs,) = made
+    stop = kwargs["run_config"].stop
+    assert stop == {ENV_STEPS: SETTINGS.max_env_steps, EVAL_RETURN: REWARD_THRESHOLD}
+
+
+def test_results_table_judges_trials_by_the_envs_reward_threshold():
+    """A trial is solved when its last greedy evaluation reaches the threshold of the env it
+    trained on (or the target given)."""
+
+    def trial(lr: float, last_return: float) -> SimpleNamespace:
+        metrics = {"training_iteration": [1], ENV_STEPS: [500], "time_total_s": [1.0]}
+        return SimpleNamespace(
+            config={"lr": lr, "seed": 0, "env": ENV_ID},
+            metrics_dataframe=pd.DataFrame(metrics | {EVAL_RETURN: [last_return]}),
+        )
+
+    grid = [trial(1e-3, REWARD_THRESHOLD), trial(2e-3, REWARD_THRESHOLD - 1)]
+    assert results_table(grid, "lr")["solved"].tolist() == [True, False]
+    assert results_table(grid, "lr", target=10.0)["solved"].tolist() == [True, True]
+
+
 def test_base_config_evaluates_greedily_at_the_course_cadence_and_seeds_replay():
     config = sweep_base_config(SETTINGS)
     assert config.algo_class is CourseDQN
@@ -48,7 +89,7 @@ def test_base_config_evaluates_greedily_at_the_course_cadence_and_seeds_replay()
 
 
 def test_grid_config_grids_the_setting_and_the_seeds():
-    config = grid_config(SETTINGS, setting="train_batch_size", values=[32, 64], seeds=[0, 1, 2])
+    config = grid_config(SETTINGS, setting="minibatch_size", values=[32, 64], seeds=[0, 1, 2])
     assert config.train_batch_size_per_learner == tune.grid_search([32, 64])
     assert config.seed == tune.grid_search([0, 1, 2])
     assert config.lr == SETTINGS.lr

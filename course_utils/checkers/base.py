@@ -1,9 +1,27 @@
-"""The machinery every exercise checker shares: verdicts, hints, and the reference fallback."""
+"""The machinery every exercise checker shares: verdicts, hints, and the reference fallback.
+
+Every checker module under ``course_utils/checkers/`` (called from the notebooks' exercise
+cells) is built from these: :func:`checked` (the verdict and the fallback), :func:`require`
+(one recognised mistake, one message), :func:`run_learner` and :func:`run_cases` (the
+learner's code, its exceptions turned into hints), :func:`config_differences` (a config
+compared field by field through an algorithm's config table), :func:`require_class` and
+:func:`require_hook` (a class with an overridden classmethod, as RLlib calls it), and
+:func:`stage_difference` (two networks compared stage by stage).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, TypeVar
+import dataclasses
+import inspect
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from types import SimpleNamespace
+from typing import TYPE_CHECKING, Any, TypeVar
+
+if TYPE_CHECKING:
+    from torch import nn
+
+    from course_utils.diagram import Stage
 
 T = TypeVar("T")
 
@@ -69,3 +87,323 @@ def describe(value: Any) -> str:
     """A short description of a value for error messages (type and, if small, the value)."""
     text = repr(value)
     return f"{type(value).__name__} {text if len(text) <= 80 else text[:77] + '...'}"
+
+
+# --- The learner's code, run ------------------------------------------------------------------
+
+
+def run_learner(function: Callable[..., T], *args: Any, failure: str, **kwargs: Any) -> T:
+    """Calls the learner's ``function``; whatever it raises becomes an :class:`ExerciseError`.
+
+    Args:
+        function: The learner's function, class, module or config method.
+        *args: Its positional arguments.
+        failure: The message if it raises; ``{error}`` in it is replaced by the exception's
+            type and text, e.g. ``"Calling the encoder raised {error}. Hint: ..."``.
+        **kwargs: Its keyword arguments.
+
+    Returns:
+        What ``function`` returned.
+
+    Example:
+        >>> run_learner(int, "3", failure="int raised {error}")
+        3
+        >>> run_learner(int, "x", failure="int raised {error}. Hint: digits only.")
+        Traceback (most recent call last):
+        ...
+        course_utils.checkers.base.ExerciseError: int raised ValueError: invalid literal ...
+    """
+    try:
+        return function(*args, **kwargs)
+    except Exception as error:  # the learner's code: report whatever it raises
+        text = f"{type(error).__name__}: {str(error).rstrip('.')}"
+        raise ExerciseError(failure.replace("{error}", text)) from error
+
+
+def run_cases(
+    function: Callable[..., Any],
+    cases: Mapping[str, Sequence[Any]],
+    judge: Callable[..., str | None],
+    *,
+    failure: str = "your function raised {error}.",
+) -> list[Any]:
+    """Runs the learner's function on named cases; the first wrong result raises its hint.
+
+    Args:
+        function: The learner's function.
+        cases: Each case's name as a message says it (``"the dict CartPole's space"``) and
+            the arguments the function is called with.
+        judge: ``judge(value, *arguments)``: None if ``value`` is right for these arguments,
+            else what is wrong and the hint (``"your function returned 4, expected 16. ..."``).
+        failure: The message if the function raises (``{error}`` as in :func:`run_learner`).
+
+    Returns:
+        The function's values, one per case, in the cases' order.
+
+    Example:
+        >>> run_cases(len, {"an empty list": ([],)}, lambda n, xs: None)
+        [0]
+        >>> run_cases(len, {"a pair": ([1, 2],)}, lambda n, xs: f"your function said {n}.")
+        Traceback (most recent call last):
+        ...
+        course_utils.checkers.base.ExerciseError: On a pair your function said 2.
+    """
+    values = []
+    for case, arguments in cases.items():
+        value = run_learner(function, *arguments, failure=f"On {case} {failure}")
+        problem = judge(value, *arguments)
+        require(problem is None, f"On {case} {problem}")
+        values.append(value)
+    return values
+
+
+# --- Configs, field by field -------------------------------------------------------------------
+
+
+def difference_line(name: str, yours: Any, expected: Any, *, source: str, fix: str) -> str:
+    """One line of a config's differences: both values, where the value comes from, the fix.
+
+    Example:
+        >>> difference_line("lr", 0.001, 0.0005, source="settings.lr", fix=".training(lr=...)")
+        'lr: yours 0.001, expected 0.0005 (settings.lr); set it with .training(lr=...)'
+    """
+    return f"{name}: yours {yours!r}, expected {expected!r} ({source}); set it with {fix}"
+
+
+def _setting_source(fields: Sequence[str]) -> str:
+    """``("lr",)`` -> ``"settings.lr"``; a derived row's ``("a", "b")`` -> ``"from settings.a,
+    settings.b"``."""
+    names = [f"settings.{name}" for name in fields]
+    return names[0] if len(names) == 1 else "from " + ", ".join(names)
+
+
+def config_differences(
+    answer: Any, expected: Any, table: Iterable[Any], *, notes: Mapping[str, str] | None = None
+) -> list[str]:
+    """One line per entry of an algorithm's config table where two built configs differ.
+
+    Args:
+        answer: The learner's built config (e.g. a ``PPOConfig``).
+        expected: The course's config from the same settings.
+        table: The algorithm's :class:`~course_utils.settings.ConfigEntry` rows
+            (``training.DQN_CONFIG``, ``ppo.PPO_CONFIG``); each is read with ``entry.read``.
+        notes: Extra advice per argument name, appended to its line when it differs
+            (e.g. why ``num_env_runners`` is 0 on two cores).
+
+    Returns:
+        :func:`difference_line` per differing entry, in table order; empty if none differs.
+    """
+    notes = notes or {}
+    lines = []
+    for entry in table:
+        try:
+            yours = entry.read(answer)
+        except Exception as error:  # a half-built config can fail to report a field
+            yours = f"(unreadable: {type(error).__name__}: {error})"
+        ours = entry.read(expected)
+        if yours == ours:
+            continue
+        line = difference_line(
+            entry.argument,
+            yours,
+            ours,
+            source=_setting_source(entry.settings),
+            fix=f".{entry.method}({entry.argument}=...)",
+        )
+        note = notes.get(entry.argument)
+        lines.append(f"{line}. {note}" if note else line)
+    return lines
+
+
+# --- Classes with a hook (catalogs) ------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Base:
+    """A base class an answer's class must have (or must not have), and why.
+
+    Attributes:
+        cls: The base class.
+        why: Why it matters, as the message says it (``"DQN's module asks its catalog for
+            the Q heads, which only DQNCatalog has"``).
+    """
+
+    cls: type
+    why: str
+
+
+def require_class(
+    answer: Any,
+    *,
+    noun: str,
+    expected: str,
+    bases: Sequence[Base],
+    not_bases: Sequence[Base] = (),
+    hint: str,
+) -> type:
+    """Requires a class (not an object of it, not its name) with ``bases`` and no ``not_bases``.
+
+    Args:
+        answer: The learner's answer.
+        noun: What an object of the class is called (``"catalog"``).
+        expected: What is asked for, as the message says it (``"a catalog class"``).
+        bases: Required bases, checked in order (the broadest first).
+        not_bases: Bases that mark a known mistake (``DQNCatalog`` for PPO).
+        hint: The fix, e.g. ``"class MyCatalog(DQNCatalog): ..."``.
+
+    Returns:
+        ``answer``, now known to be such a class.
+    """
+    name = type(answer).__name__
+    require(
+        not isinstance(answer, tuple(base.cls for base in bases)),
+        f"This is a {noun} object ({name}(...)), not the class itself; "
+        "RLlib takes the class and creates one object per module itself, with that module's "
+        f"spaces and model config. Hint: pass {name}, without parentheses.",
+    )
+    require(isinstance(answer, type), f"Expected {expected}, got {describe(answer)}. Hint: {hint}")
+    for wrong in not_bases:
+        require(
+            not issubclass(answer, wrong.cls),
+            f"{answer.__name__} is a {wrong.cls.__name__}: {wrong.why}. Hint: {hint}",
+        )
+    for base in bases:
+        its_bases = [cls.__name__ for cls in answer.__mro__[1:-1]] or ["object"]
+        require(
+            issubclass(answer, base.cls),
+            f"{answer.__name__} does not subclass {base.cls.__name__}: it subclasses "
+            f"{', '.join(its_bases)}, not {base.cls.__name__}; {base.why}. Hint: {hint}",
+        )
+    return answer
+
+
+def require_hook(cls: type, hook: str, *, inherited_from: type, missing: str, hint: str) -> None:
+    """Requires ``cls`` to define the classmethod ``hook`` itself, not inherit it.
+
+    Args:
+        cls: The learner's class.
+        hook: The method RLlib calls, e.g. ``"_get_encoder_config"``.
+        inherited_from: The class whose version does not count (RLlib's ``Catalog``, or the
+            course's catalog the learner extends).
+        missing: What goes wrong without the override, as the message says it.
+        hint: The fix for a missing override.
+    """
+    method = inspect.getattr_static(cls, hook)
+    require(
+        method is not inspect.getattr_static(inherited_from, hook),
+        f"{cls.__name__} does not override {hook}, so {missing}. Hint: {hint}",
+    )
+    kind = "staticmethod" if isinstance(method, staticmethod) else "plain method"
+    require(
+        isinstance(method, classmethod),
+        f"{cls.__name__}.{hook} is a {kind}; RLlib declares it a classmethod and also calls "
+        f"it on the class (Catalog.get_tokenizer_config calls cls.{hook}(...)), where a "
+        f"{kind} gets no cls. Hint: mark it @classmethod, above @override(Catalog), and take "
+        "cls as the first parameter.",
+    )
+
+
+# --- Networks, stage by stage -------------------------------------------------------------------
+
+
+def network_stages(module: nn.Module) -> dict[str, Stage]:
+    """A module's stages by name: :func:`~course_utils.diagram.describe_network`'s for DQN,
+    else one stage per child module (PPO's ``encoder``, ``pi``, ``vf``)."""
+    # Imported here: every checker imports this module, those of notebooks 00-02 too, and
+    # diagram brings torch, RLlib and matplotlib with it.
+    from course_utils.diagram import Stage, describe_network, layer_lines
+
+    try:
+        stages = describe_network(module).stages
+    except TypeError:  # not a DQN module
+        stages = [
+            Stage(name, layer_lines(child) or ("(none)",), 0, name)
+            for name, child in module.named_children()
+        ]
+    return {stage.name: stage for stage in stages}
+
+
+def stage_difference(
+    module: nn.Module, expected: nn.Module
+) -> tuple[Stage | None, Stage | None] | None:
+    """The first stage, in data-flow order, whose layers differ between two networks.
+
+    Returns:
+        ``(the module's stage, the expected one)`` (either None where a stage is missing), or
+        None if every stage has the same layers.
+    """
+    mine, theirs = network_stages(module), network_stages(expected)
+    for name in dict.fromkeys([*theirs, *mine]):
+        stage, wanted = mine.get(name), theirs.get(name)
+        if stage is None or wanted is None or stage.layers != wanted.layers:
+            return stage, wanted
+    return None
+
+
+def stage_difference_text(stage: Stage | None, expected: Stage | None, asked_by: str) -> str:
+    """E.g. ``"the module's trunk is Linear 64→64, ReLU, the settings ask for Linear 64→256"``."""
+    name = (expected or stage).name
+    has = ", ".join(stage.layers) if stage else "missing"
+    wants = ", ".join(expected.layers) if expected else "none"
+    return f"the module's {name} is {has}, {asked_by} {wants}"
+
+
+# --- Tables of known mistakes ------------------------------------------------------------------
+
+Mistake = tuple[Callable[[SimpleNamespace], bool], str]
+"""A mistake a checker recognises: ``(test, message)``. ``test(facts)`` is true when the answer
+makes it; ``message`` is a ``str.format`` template over the facts, e.g. ``"{value} ..."``."""
+
+
+def reject_known_mistakes(mistakes: Iterable[Mistake], **facts: Any) -> None:
+    """Raises :class:`ExerciseError` with the message of the first of ``mistakes`` made.
+
+    The tests run in order and the first true one wins, so a later test may rely on the
+    earlier ones being false (e.g. test the shape only after a test that it is an array).
+
+    Args:
+        mistakes: The checker's table of ``(test, message)`` pairs.
+        **facts: What the tests and messages read, as ``facts.name`` and ``{name}``.
+
+    Example:
+        >>> table = [(lambda f: f.value < 0, "{value} is negative. Hint: drop the minus.")]
+        >>> reject_known_mistakes(table, value=-2)
+        Traceback (most recent call last):
+        ...
+        course_utils.checkers.base.ExerciseError: -2 is negative. Hint: drop the minus.
+    """
+    namespace = SimpleNamespace(**facts)
+    for test, message in mistakes:
+        if test(namespace):
+            raise ExerciseError(message.format_map(facts))
+
+
+def known_slip(
+    value: float,
+    expected: float,
+    slips: Iterable[tuple[float, str]],
+    *,
+    rel_tol: float = 1e-9,
+    abs_tol: float = 0.0,
+) -> str | None:
+    """The hint of the first known slip whose number ``value`` is, and the right answer is not.
+
+    Args:
+        value: The learner's number.
+        expected: The right number.
+        slips: ``(what the slip computes, its hint)`` pairs, in order.
+        rel_tol: Relative tolerance of "the same number", as for :func:`math.isclose`.
+        abs_tol: Absolute tolerance, as for :func:`math.isclose`.
+
+    Returns:
+        The hint, or None if ``value`` matches no slip.
+
+    Example:
+        >>> known_slip(16, 8, [(16, "is training_intensity itself.")])
+        'is training_intensity itself.'
+    """
+    for wrong, hint in slips:
+        same = math.isclose(value, wrong, rel_tol=rel_tol, abs_tol=abs_tol)
+        if same and not math.isclose(expected, wrong, rel_tol=rel_tol, abs_tol=abs_tol):
+            return hint
+    return None

@@ -26,7 +26,14 @@ from ray.rllib.core import (
 
 from course_utils.ablation import zero_key
 from course_utils.analysis import area_under_curve, bootstrap_ci
-from course_utils.checkers.base import ExerciseError, checked, describe, require
+from course_utils.checkers.base import (
+    ExerciseError,
+    checked,
+    describe,
+    known_slip,
+    require,
+    run_learner,
+)
 
 # --- Exercise 5.1: a bootstrap confidence interval -------------------------------------------
 
@@ -48,14 +55,15 @@ def reference_bootstrap_ci(
     return interval.low, interval.high
 
 
-def _call_interval(function: Any, values: np.ndarray, **kwargs: Any) -> tuple[float, float]:
-    try:
-        result = function(values.copy(), **kwargs)
-    except Exception as error:  # the learner's function: report whatever it raises
-        raise ExerciseError(
-            f"Calling it on {values.size} returns with {kwargs or 'the defaults'} raised "
-            f"{type(error).__name__}: {error}"
-        ) from error
+def _interval(function: Any, values: np.ndarray, **kwargs: Any) -> tuple[float, float]:
+    """The learner's interval for ``values``, checked to be a pair ``low <= high``."""
+    result = run_learner(
+        function,
+        values.copy(),
+        failure=f"Calling it on {values.size} returns with {kwargs or 'the defaults'} raised "
+        "{error}.",
+        **kwargs,
+    )
     require(
         isinstance(result, tuple | list | np.ndarray)
         and len(result) == 2
@@ -86,16 +94,18 @@ def check_bootstrap_ci(answer: BootstrapFunction | None, *, exercise: str) -> Bo
         The answer if right, else :func:`reference_bootstrap_ci`.
     """
     values = SKEWED_RETURNS
+    ref_low, ref_high = reference_bootstrap_ci(values)
+    tolerance = 0.05 * (ref_high - ref_low)
+
+    def near(interval: tuple[float, float], other: Any) -> bool:
+        return all(abs(a - b) <= tolerance for a, b in zip(interval, other, strict=True))
 
     def check(function: Any) -> str:
         require(
             callable(function),
             f"Expected a function values -> (low, high), got {describe(function)}.",
         )
-        low, high = _call_interval(function, values)
-        ref_low, ref_high = reference_bootstrap_ci(values)
-        tolerance = 0.05 * (ref_high - ref_low)
-        mean = float(values.mean())
+        low, high = _interval(function, values)
         require(
             high - low > 1e-9,
             f"It returns ({low:g}, {high:g}), an interval of width 0 for returns that vary. "
@@ -103,53 +113,53 @@ def check_bootstrap_ci(answer: BootstrapFunction | None, *, exercise: str) -> Bo
             "n), replace=True)); without it every resample is the same values reordered, "
             "with the same mean.",
         )
-        data_low, data_high = np.percentile(values, [2.5, 97.5])
         require(
-            not (abs(low - data_low) <= tolerance and abs(high - data_high) <= tolerance),
+            not near((low, high), np.percentile(values, [2.5, 97.5])),
             f"It returns ({low:.1f}, {high:.1f}), the 2.5th and 97.5th percentiles of the "
             "returns themselves: where single episodes fall, not where their MEAN would fall. "
             "Take the mean of each resample (axis=1), then the percentiles of those means.",
         )
-        if abs(low - ref_low) > tolerance or abs(high - ref_high) > tolerance:
-            narrow = reference_bootstrap_ci(values, confidence=0.90)
-            if abs(low - narrow[0]) <= tolerance and abs(high - narrow[1]) <= tolerance:
-                raise ExerciseError(
-                    f"It returns ({low:.1f}, {high:.1f}), a 90% interval. For a confidence "
-                    "of 0.95 the ends are the 2.5th and 97.5th percentiles: 100 * (1 - "
-                    "confidence) / 2 on each side."
-                )
+        if not near((low, high), (ref_low, ref_high)):
+            require(
+                not near((low, high), reference_bootstrap_ci(values, confidence=0.90)),
+                f"It returns ({low:.1f}, {high:.1f}), a 90% interval. For a confidence of 0.95 "
+                "the ends are the 2.5th and 97.5th percentiles: 100 * (1 - confidence) / 2 on "
+                "each side.",
+            )
             raise ExerciseError(
-                f"For these returns (mean {mean:.1f}) it returns ({low:.1f}, {high:.1f}); the "
-                f"bootstrap gives about ({ref_low:.1f}, {ref_high:.1f}). Hint: draw "
-                "resamples x n values with replacement, average each resample, take the "
+                f"For these returns (mean {values.mean():.1f}) it returns ({low:.1f}, "
+                f"{high:.1f}); the bootstrap gives about ({ref_low:.1f}, {ref_high:.1f}). Hint: "
+                "draw resamples x n values with replacement, average each resample, take the "
                 "percentiles 100 * (1 - confidence) / 2 and 100 - that of the averages."
             )
-        low_80, high_80 = _call_interval(function, values, confidence=0.80)
+        low_80, high_80 = _interval(function, values, confidence=0.80)
         ref_80 = reference_bootstrap_ci(values, confidence=0.80)
         require(
-            abs(low_80 - ref_80[0]) <= tolerance and abs(high_80 - ref_80[1]) <= tolerance,
+            near((low_80, high_80), ref_80),
             f"With confidence=0.80 it returns ({low_80:.1f}, {high_80:.1f}), expected about "
-            f"({ref_80[0]:.1f}, {ref_80[1]:.1f}): use the confidence argument, not a fixed "
-            "95%.",
+            f"({ref_80[0]:.1f}, {ref_80[1]:.1f}): use the confidence argument, not a fixed 95%.",
         )
-        constant = _call_interval(function, np.full(10, 500.0))
+        constant = _interval(function, np.full(10, 500.0))
         require(
             constant == (500.0, 500.0),
             f"For ten returns of 500 it returns {constant}; every resample's mean is 500, so "
             "the interval is (500.0, 500.0).",
         )
-        few = FEW_SKEWED_RETURNS
-        few_low, few_high = _call_interval(function, few)
+        few_low, few_high = _interval(function, FEW_SKEWED_RETURNS)
         require(
-            few_high <= few.max() + 1e-9 and few_low >= few.min() - 1e-9,
+            FEW_SKEWED_RETURNS.min() - 1e-9
+            <= few_low
+            <= few_high
+            <= FEW_SKEWED_RETURNS.max() + 1e-9,
             f"For 18 returns of 500 and two of 10 it returns ({few_low:.1f}, {few_high:.1f}), "
             "beyond the returns observed: a mean of resampled returns never leaves their "
             "range. A normal approximation (mean ± 1.96 standard errors) does; the exercise "
             "asks for the bootstrap's percentiles.",
         )
         return (
-            f"({low:.1f}, {high:.1f}) around the mean {mean:.1f} of these skewed returns, as "
-            "the bootstrap gives; right for another confidence and for constant returns too."
+            f"({low:.1f}, {high:.1f}) around the mean {values.mean():.1f} of these skewed "
+            "returns, as the bootstrap gives; right for another confidence and for constant "
+            "returns too."
         )
 
     return checked(exercise, answer, check, lambda: reference_bootstrap_ci)
@@ -185,9 +195,16 @@ AUC_CASES = (
 )
 """Exercise 5.2's histories: early stop (held value), NaN rows and a run past the budget."""
 
+NOT_HELD_TO_BUDGET = (
+    "The curve stops at the last evaluation within the budget; it must reach the budget: a run "
+    "that stopped keeps its last return (np.interp holds the last value), one that went on is "
+    "interpolated at the budget."
+)
 
-def _wrong_areas(history: pd.DataFrame, budget: float) -> list[tuple[float, str]]:
-    """What the usual slips compute on ``history``, each with the hint that names it."""
+
+def _auc_slips(history: pd.DataFrame, budget: float) -> list[tuple[float, str]]:
+    """What the usual slips compute on ``history`` (most with and without the value held
+    before the first evaluation), each with the hint that names it."""
     points = history.dropna(subset=["eval_return_mean"])
     xs = points["env_steps"].to_numpy(dtype=float)
     ys = points["eval_return_mean"].to_numpy(dtype=float)
@@ -196,16 +213,21 @@ def _wrong_areas(history: pd.DataFrame, budget: float) -> list[tuple[float, str]
     held_before = xs[0] * ys[0]
     expected = area_under_curve(history, budget=budget)
     whole_run = float(np.trapezoid(ys, xs))
-    past_budget = [
-        (
-            area / budget,
-            "The area runs past the budget: a run evaluated beyond it must be cut at the "
-            "budget (the value there interpolated), so every run is measured over the same "
-            "env steps.",
-        )
-        for area in (whole_run, whole_run + held_before)
-    ]
-    return (past_budget if xs[-1] > budget else []) + [
+    past_budget = (
+        "The area runs past the budget: a run evaluated beyond it must be cut at the budget "
+        "(the value there interpolated), so every run is measured over the same env steps."
+    )
+    own_length = "It divides by the run's own length; divide by the budget, the same for every run."
+    not_from_zero = (
+        "The curve starts at the first evaluation; hold the first value back to env step 0 "
+        "(np.interp does) and divide by the whole budget."
+    )
+    return [
+        *(
+            [(whole_run / budget, past_budget), ((whole_run + held_before) / budget, past_budget)]
+            if xs[-1] > budget
+            else []
+        ),
         (
             area_under_curve(history, budget=budget, y="episode_return_mean"),
             "It averages the training return (episode_return_mean); the area is of the greedy "
@@ -216,47 +238,20 @@ def _wrong_areas(history: pd.DataFrame, budget: float) -> list[tuple[float, str]
             "It returns the raw area (return x env steps). Divide by the budget, so the result "
             "is an average return (500 at most).",
         ),
-        (
-            area_inside / budget,
-            "The curve stops at the last evaluation within the budget; it must reach the "
-            "budget: a run that stopped keeps its last return (np.interp holds the last "
-            "value), one that went on is interpolated at the budget.",
-        ),
-        (
-            (area_inside + held_before) / budget,
-            "The curve stops at the last evaluation within the budget; it must reach the "
-            "budget: a run that stopped keeps its last return (np.interp holds the last "
-            "value), one that went on is interpolated at the budget.",
-        ),
-        (
-            area_inside / (xs[inside][-1] - xs[0]),
-            "It divides by the run's own length; divide by the budget, the same for every run.",
-        ),
-        (
-            (area_inside + held_before) / xs[inside][-1],
-            "It divides by the run's own length; divide by the budget, the same for every run.",
-        ),
-        (
-            (expected * budget - held_before) / (budget - xs[0]),
-            "The curve starts at the first evaluation; hold the first value back to env step 0 "
-            "(np.interp does) and divide by the whole budget.",
-        ),
-        (
-            (expected * budget - held_before) / budget,
-            "The curve starts at the first evaluation; hold the first value back to env step 0 "
-            "(np.interp does) and divide by the whole budget.",
-        ),
+        (area_inside / budget, NOT_HELD_TO_BUDGET),
+        ((area_inside + held_before) / budget, NOT_HELD_TO_BUDGET),
+        (area_inside / (xs[inside][-1] - xs[0]), own_length),
+        ((area_inside + held_before) / xs[inside][-1], own_length),
+        ((expected * budget - held_before) / (budget - xs[0]), not_from_zero),
+        (expected - held_before / budget, not_from_zero),
     ]
 
 
 def check_area_under_curve(answer: AucFunction | None, *, exercise: str) -> AucFunction:
     """Exercise 5.2: a run's greedy return averaged over the first ``budget`` env steps.
 
-    Compares with :func:`course_utils.analysis.area_under_curve` (to 0.5 return units) on a
-    run that stopped when it solved and on one with NaN rows that runs past the budget. Names
-    the usual slips: the curve not held after the run stopped, the area not cut at the budget,
-    not divided by it (or divided by the run's length), NaN rows kept, the training return
-    used, the curve not held back to step 0.
+    Compares with :func:`course_utils.analysis.area_under_curve` (to 0.5 return units) on
+    :data:`AUC_CASES`, and names the slips of :func:`_auc_slips` and NaN rows kept.
 
     Args:
         answer: The learner's function ``f(history, budget)``, or None.
@@ -274,36 +269,28 @@ def check_area_under_curve(answer: AucFunction | None, *, exercise: str) -> AucF
             callable(function),
             f"Expected a function (history, budget) -> float, got {describe(function)}.",
         )
-        for description, history, budget in AUC_CASES:
-            try:
-                value = function(history.copy(), budget)
-            except Exception as error:  # the learner's function: report whatever it raises
-                raise ExerciseError(
-                    f"On {description} it raised {type(error).__name__}: {error}"
-                ) from error
+        for case, history, budget in AUC_CASES:
+            value = run_learner(
+                function, history.copy(), budget, failure=f"On {case} it raised {{error}}."
+            )
             require(
                 isinstance(value, numbers.Real) and not isinstance(value, bool),
-                f"On {description} it returns {describe(value)}; expected one number.",
+                f"On {case} it returns {describe(value)}; expected one number.",
             )
-            value = float(value)
             require(
                 not math.isnan(value),
-                f"On {description} it returns NaN: rows without an evaluation are NaN in "
+                f"On {case} it returns NaN: rows without an evaluation are NaN in "
                 "eval_return_mean. Drop them first: history.dropna(subset=['eval_return_mean']).",
             )
             expected = reference(history, budget)
-            if abs(value - expected) <= 0.5:
-                continue
-            for wrong, hint in _wrong_areas(history, budget):
-                if abs(value - wrong) <= 0.5 and abs(wrong - expected) > 0.5:
-                    raise ExerciseError(
-                        f"On {description} it returns {value:.1f}, expected {expected:.1f}. " + hint
-                    )
-            raise ExerciseError(
-                f"On {description} it returns {value:.1f}, expected {expected:.1f}. Hint: "
-                "evaluate the curve with np.interp on a grid from 0 to the budget (it holds the "
-                "first value before the first evaluation and the last after the last one), "
-                "integrate with np.trapezoid and divide by the budget."
+            hint = known_slip(value, expected, _auc_slips(history, budget), abs_tol=0.5) or (
+                "Hint: evaluate the curve with np.interp on a grid from 0 to the budget (it "
+                "holds the first value before the first evaluation and the last after the last "
+                "one), integrate with np.trapezoid and divide by the budget."
+            )
+            require(
+                abs(value - expected) <= 0.5,
+                f"On {case} it returns {value:.1f}, expected {expected:.1f}. {hint}",
             )
         return (
             "the greedy return averaged over the budget: held before the first evaluation and "
@@ -317,6 +304,47 @@ def check_area_under_curve(answer: AucFunction | None, *, exercise: str) -> AucF
 
 ZeroKeyFunction = Callable[[dict[str, np.ndarray], str], dict[str, np.ndarray]]
 """Exercise 5.3's answer: ``f(observations, key) -> observations``."""
+
+
+def _check_zeroed(result: Any, given: dict, batch: dict, key: str) -> None:
+    """Raises an :class:`ExerciseError` naming the slip unless ``result`` is ``batch`` with
+    ``key`` zeroed and ``given`` (the learner's copy of ``batch``) is unchanged."""
+    require(
+        list(given) == list(batch) and all(np.array_equal(given[k], batch[k]) for k in batch),
+        f"Zeroing {key!r} changed the caller's batch: the env's observations would be altered "
+        "for everyone using them. Build a new dict (dict(observations)) and put a new array "
+        "under the key, e.g. np.zeros_like(observations[key]).",
+    )
+    require(
+        isinstance(result, dict),
+        f"It returns {describe(result)}; expected a dict of arrays, like its input.",
+    )
+    require(
+        list(result) == list(batch),
+        f"Zeroing {key!r} of a batch with keys {list(batch)} returns the keys {list(result)}; "
+        "keep every key, in the same order: the policy needs them all.",
+    )
+    zeros = np.asarray(result[key])
+    require(
+        zeros.shape == batch[key].shape,
+        f"result[{key!r}] has shape {zeros.shape}; the batch's is {batch[key].shape}: one row "
+        "of zeros per observation. np.zeros_like(observations[key]) keeps it.",
+    )
+    require(
+        not np.any(zeros),
+        f"result[{key!r}] is not all zeros: {zeros.tolist()}. Is the key hard-coded? Zero the "
+        "key the caller names.",
+    )
+    require(
+        zeros.dtype == batch[key].dtype,
+        f"result[{key!r}] has dtype {zeros.dtype}; the observation's is {batch[key].dtype}. "
+        "np.zeros_like keeps the dtype (the space's float32).",
+    )
+    for other in batch.keys() - {key}:
+        require(
+            np.array_equal(result[other], batch[other]),
+            f"Zeroing {key!r} also changed {other!r}; only the named key changes.",
+        )
 
 
 def check_zero_key(answer: ZeroKeyFunction | None, *, exercise: str) -> ZeroKeyFunction:
@@ -334,65 +362,18 @@ def check_zero_key(answer: ZeroKeyFunction | None, *, exercise: str) -> ZeroKeyF
         The answer if right, else :func:`course_utils.ablation.zero_key`.
     """
     rng = np.random.default_rng(5)
-    cartpole = {
-        "cart": rng.normal(size=(6, 2)).astype(np.float32),
-        "pole": rng.normal(size=(6, 2)).astype(np.float32),
-    }
+    cartpole = {key: rng.normal(size=(6, 2)).astype(np.float32) for key in ("cart", "pole")}
     three_keys = {**cartpole, "speed": rng.normal(size=(6, 3)).astype(np.float32)}
-    cases = [(cartpole, "cart"), (cartpole, "pole"), (three_keys, "speed")]
 
     def check(function: Any) -> str:
         require(
             callable(function),
             f"Expected a function (observations, key) -> observations, got {describe(function)}.",
         )
-        for batch, key in cases:
+        for batch, key in [(cartpole, "cart"), (cartpole, "pole"), (three_keys, "speed")]:
             given = copy.deepcopy(batch)
-            try:
-                result = function(given, key)
-            except Exception as error:  # the learner's function: report whatever it raises
-                raise ExerciseError(
-                    f"Zeroing {key!r} of a batch with keys {list(batch)} raised "
-                    f"{type(error).__name__}: {error}"
-                ) from error
-            require(
-                all(np.array_equal(given[k], batch[k]) for k in batch)
-                and list(given) == list(batch),
-                f"Zeroing {key!r} changed the caller's batch: the env's observations would be "
-                "altered for everyone using them. Build a new dict (dict(observations)) and "
-                "put a new array under the key, e.g. np.zeros_like(observations[key]).",
-            )
-            require(
-                isinstance(result, dict),
-                f"It returns {describe(result)}; expected a dict of arrays, like its input.",
-            )
-            require(
-                list(result) == list(batch),
-                f"Zeroing {key!r} of a batch with keys {list(batch)} returns the keys "
-                f"{list(result)}; keep every key, in the same order: the policy needs them all.",
-            )
-            zeros = np.asarray(result[key])
-            require(
-                zeros.shape == batch[key].shape,
-                f"result[{key!r}] has shape {zeros.shape}; the batch's is {batch[key].shape}: "
-                "one row of zeros per observation. np.zeros_like(observations[key]) keeps it.",
-            )
-            require(
-                not np.any(zeros),
-                f"result[{key!r}] is not all zeros: {zeros.tolist()}. Is the key hard-coded? "
-                "Zero the key the caller names.",
-            )
-            require(
-                zeros.dtype == batch[key].dtype,
-                f"result[{key!r}] has dtype {zeros.dtype}; the observation's is "
-                f"{batch[key].dtype}. np.zeros_like keeps the dtype (the space's float32).",
-            )
-            for other in batch:
-                if other != key:
-                    require(
-                        np.array_equal(result[other], batch[other]),
-                        f"Zeroing {key!r} also changed {other!r}; only the named key changes.",
-                    )
+            failure = f"Zeroing {key!r} of a batch with keys {list(batch)} raised {{error}}."
+            _check_zeroed(run_learner(function, given, key, failure=failure), given, batch, key)
         return "the named key zeroed in a new dict, every other key and the input untouched."
 
     return checked(exercise, answer, check, lambda: zero_key)
@@ -400,21 +381,24 @@ def check_zero_key(answer: ZeroKeyFunction | None, *, exercise: str) -> ZeroKeyF
 
 # --- Exercise 5.4: the RLModule's folder in a checkpoint ------------------------------------
 
+MODULE_FOLDERS = (
+    COMPONENT_LEARNER_GROUP,
+    COMPONENT_LEARNER,
+    COMPONENT_RL_MODULE,
+    DEFAULT_MODULE_ID,
+)
+"""Exercise 5.4: the folders from an Algorithm checkpoint down to its single RLModule."""
+
+LAYOUT = "<checkpoint>/" + "/".join(MODULE_FOLDERS)
+
 
 def module_checkpoint_path(checkpoint: str | Path) -> Path:
     """Exercise 5.4's reference: where an Algorithm checkpoint keeps the single RLModule.
 
-    ``learner_group/learner/rl_module/default_policy``, spelled with RLlib's constants
-    (``ray.rllib.core``), as RLlib's own example ``examples/ray_serve/ray_serve_with_rllib.py``
-    builds it.
+    :data:`MODULE_FOLDERS`, spelled with RLlib's constants (``ray.rllib.core``), as RLlib's own
+    example ``examples/ray_serve/ray_serve_with_rllib.py`` builds it.
     """
-    return (
-        Path(checkpoint)
-        / COMPONENT_LEARNER_GROUP
-        / COMPONENT_LEARNER
-        / COMPONENT_RL_MODULE
-        / DEFAULT_MODULE_ID
-    )
+    return Path(checkpoint).joinpath(*MODULE_FOLDERS)
 
 
 def check_module_checkpoint_path(answer: Any, *, exercise: str, checkpoint: str | Path) -> Path:
@@ -433,9 +417,6 @@ def check_module_checkpoint_path(answer: Any, *, exercise: str, checkpoint: str 
     """
     checkpoint = Path(checkpoint).resolve()
     expected = module_checkpoint_path(checkpoint)
-    layout = "/".join(
-        [COMPONENT_LEARNER_GROUP, COMPONENT_LEARNER, COMPONENT_RL_MODULE, DEFAULT_MODULE_ID]
-    )
 
     def check(path: Any) -> str:
         require(
@@ -445,8 +426,7 @@ def check_module_checkpoint_path(answer: Any, *, exercise: str, checkpoint: str 
         resolved = Path(path).resolve()
         if resolved == expected:
             return (
-                f"<checkpoint>/{layout}: the DQN RLModule alone, its class, constructor "
-                "arguments and weights."
+                f"{LAYOUT}: the DQN RLModule alone, its class, constructor arguments and weights."
             )
         require(
             resolved.exists(),
@@ -455,14 +435,14 @@ def check_module_checkpoint_path(answer: Any, *, exercise: str, checkpoint: str 
         )
         require(
             resolved != checkpoint,
-            "That is the whole Algorithm checkpoint (its rllib_checkpoint.json, the "
-            "algorithm's state, the env runner's connectors). The trained module is inside "
-            f"the learner group: <checkpoint>/{layout}.",
+            "That is the whole Algorithm checkpoint (its rllib_checkpoint.json, the algorithm's "
+            "state, the env runner's connectors). The trained module is inside the learner "
+            f"group: {LAYOUT}.",
         )
         require(
             not resolved.is_relative_to(checkpoint / "env_runner"),
-            "The env runner's part of the checkpoint holds its connectors; the trained "
-            f"weights are the learner's: <checkpoint>/{layout}.",
+            "The env runner's part of the checkpoint holds its connectors; the trained weights "
+            f"are the learner's: {LAYOUT}.",
         )
         require(
             resolved != expected.parent,
@@ -471,12 +451,12 @@ def check_module_checkpoint_path(answer: Any, *, exercise: str, checkpoint: str 
             f"id, DEFAULT_MODULE_ID ({DEFAULT_MODULE_ID!r}), for the DQN module itself.",
         )
         if expected.is_relative_to(resolved):
+            below = expected.relative_to(resolved).as_posix()
             raise ExerciseError(
-                "On the right track: the module is further down, "
-                f"{expected.relative_to(resolved).as_posix()} below this folder."
+                f"On the right track: the module is further down, {below} below this folder."
             )
         raise ExerciseError(
-            f"{path} is not the module's folder, which is <checkpoint>/{layout} (ray.rllib.core's "
+            f"{path} is not the module's folder, which is {LAYOUT} (ray.rllib.core's "
             "COMPONENT_LEARNER_GROUP, COMPONENT_LEARNER, COMPONENT_RL_MODULE, DEFAULT_MODULE_ID)."
         )
 

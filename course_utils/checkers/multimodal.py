@@ -31,15 +31,21 @@ from ray.rllib.core.rl_module.rl_module import RLModule, RLModuleSpec
 from ray.rllib.utils.annotations import override
 from torch import nn
 
-from course_utils.checkers.base import ExerciseError, checked, describe, require
-from course_utils.envs import dict_observation_space
-from course_utils.models import (
-    DictDQNCatalog,
-    DictEncoder,
-    DictEncoderConfig,
-    branch_config,
-    count_params,
+from course_utils.camera_env import camera_observation_space
+from course_utils.checkers.base import (
+    Base,
+    checked,
+    describe,
+    require,
+    require_class,
+    require_hook,
+    run_cases,
+    run_learner,
 )
+from course_utils.checkers.models import ENCODER_HOOK, HOOK_SIGNATURE
+from course_utils.diagram import count_params
+from course_utils.envs import dict_observation_space
+from course_utils.models import DictDQNCatalog, DictEncoder, DictEncoderConfig, branch_config
 from course_utils.ray_session import quiet_rllib_notices
 
 # --- Exercise 7.1: bytes per observation --------------------------------------------------
@@ -52,7 +58,6 @@ def observation_bytes(observation_space: spaces.Dict) -> int:
     the dtypes the env produces): the number of values times the bytes of one value.
 
     Example:
-        >>> from course_utils.camera_env import camera_observation_space
         >>> observation_bytes(camera_observation_space())  # 32*32*1 + 2*4 + 1*8
         1040
     """
@@ -62,10 +67,51 @@ def observation_bytes(observation_space: spaces.Dict) -> int:
     )
 
 
-def _probe_spaces() -> dict[str, spaces.Dict]:
-    """Spaces an answer to Exercise 7.1 is tried on, named for the messages."""
-    from course_utils.camera_env import camera_observation_space
+def _values(space: spaces.Dict) -> int:
+    """The number of values one observation holds (a Discrete counts as one)."""
+    return sum(int(np.prod(s.shape)) for s in space.spaces.values())
 
+
+def _bytes_one_hot(space: spaces.Dict) -> int:
+    """Bytes if a ``Discrete(n)`` were stored as its n one-hot values."""
+    return sum(
+        (int(s.n) if isinstance(s, spaces.Discrete) else int(np.prod(s.shape)))
+        * np.dtype(s.dtype).itemsize
+        for s in space.spaces.values()
+    )
+
+
+BYTE_MISTAKES: tuple[tuple[Callable[[spaces.Dict], int], str], ...] = (
+    # Counting values, not bytes.
+    (
+        lambda space: 4 * _values(space),
+        "That is 4 bytes for every value, as if all were float32. A uint8 pixel takes 1 byte "
+        "and a Discrete value is stored as one int64 (8 bytes). Hint: "
+        "np.dtype(space.dtype).itemsize.",
+    ),
+    (_values, "That is the number of values, not bytes. Hint: multiply by the itemsize."),
+    (
+        lambda space: len(space.spaces),
+        "That is the number of keys. Hint: count each key's values, np.prod(space.shape).",
+    ),
+    # A Discrete counted as its one-hot encoding.
+    (
+        _bytes_one_hot,
+        "A Discrete(n) value is one integer, not n of them (the one-hot encoding happens in "
+        "the network, not in the buffer). Hint: its shape is ().",
+    ),
+)
+"""Exercise 7.1's known wrong counts: what each computes for a space, and its hint."""
+
+BYTES_HINT = (
+    "Hint: for each key, np.prod(space.shape) values of np.dtype(space.dtype).itemsize "
+    "bytes each (np.prod(()) is 1, a scalar); sum over the keys."
+)
+"""The hint for a wrong count that matches none of :data:`BYTE_MISTAKES`."""
+
+
+def _probe_spaces() -> dict[str, spaces.Dict]:
+    """Spaces an answer to Exercise 7.1 is tried on, named as the messages say them."""
     return {
         "the camera CartPole's space": camera_observation_space(),
         "the dict CartPole's space": dict_observation_space(),
@@ -79,33 +125,19 @@ def _probe_spaces() -> dict[str, spaces.Dict]:
     }
 
 
-def _bytes_hint(answer: int, space: spaces.Dict) -> str:
-    """The likeliest mistake behind a wrong byte count, as a hint."""
-    values = {key: int(np.prod(s.shape)) for key, s in space.spaces.items()}
-    if answer == 4 * sum(values.values()):
+def _judge_bytes(value: Any, space: spaces.Dict) -> str | None:
+    """None if ``value`` is the space's byte count, else what is wrong and the hint."""
+    expected = observation_bytes(space)
+    if not isinstance(value, int | np.integer) or isinstance(value, bool):
         return (
-            "That is 4 bytes for every value, as if all were float32. A uint8 pixel takes 1 "
-            "byte and a Discrete value is stored as one int64 (8 bytes). Hint: "
-            "np.dtype(space.dtype).itemsize."
+            f"your function returned {describe(value)}; expected a whole number of bytes "
+            f"({expected}). Hint: int(...)."
         )
-    if answer == sum(values.values()):
-        return "That is the number of values, not bytes. Hint: multiply by the itemsize."
-    if answer == len(space.spaces):
-        return "That is the number of keys. Hint: count each key's values, np.prod(space.shape)."
-    discrete = [s for s in space.spaces.values() if isinstance(s, spaces.Discrete)]
-    if discrete:
-        as_categories = sum(
-            int(s.n) * np.dtype(s.dtype).itemsize if isinstance(s, spaces.Discrete) else 0
-            for s in space.spaces.values()
-        ) - sum(np.dtype(s.dtype).itemsize for s in discrete)
-        if answer == observation_bytes(space) + as_categories:
-            return (
-                "A Discrete(n) value is one integer, not n of them (the one-hot encoding "
-                "happens in the network, not in the buffer). Hint: its shape is ()."
-            )
-    return (
-        "Hint: for each key, np.prod(space.shape) values of np.dtype(space.dtype).itemsize "
-        "bytes each (np.prod(()) is 1, a scalar); sum over the keys."
+    if value == expected:
+        return None
+    hints = [hint for wrong, hint in BYTE_MISTAKES if value == wrong(space)]
+    return f"your function returned {int(value)} bytes, expected {expected}. " + (
+        hints[0] if hints else BYTES_HINT
     )
 
 
@@ -114,9 +146,7 @@ def check_observation_bytes(
 ) -> Callable[[spaces.Dict], int]:
     """Exercise 7.1: a function from a ``Dict`` space to the bytes one observation takes.
 
-    Tried on the camera CartPole's space (1,040 bytes), the dict CartPole's (16) and a space
-    with a float32 image, a float64 scalar and ``MultiBinary`` bits (779), against
-    :func:`observation_bytes`.
+    Tried on three spaces (1,040, 16 and 779 bytes), against :func:`observation_bytes`.
 
     Args:
         answer: The learner's function, or None.
@@ -132,28 +162,15 @@ def check_observation_bytes(
             f"Expected a function space -> bytes, got {describe(function)}. Hint: def "
             "my_bytes(observation_space): ... and pass my_bytes itself.",
         )
-        results = []
-        for name, space in _probe_spaces().items():
-            try:
-                value = function(space)
-            except Exception as error:  # the learner's function: report whatever it raises
-                raise ExerciseError(
-                    f"On {name} your function raised {type(error).__name__}: {error}. Hint: "
-                    "loop over observation_space.spaces.items()."
-                ) from error
-            expected = observation_bytes(space)
-            require(
-                isinstance(value, int | np.integer) and not isinstance(value, bool),
-                f"On {name} your function returned {describe(value)}; expected a whole "
-                f"number of bytes ({expected}). Hint: int(...).",
-            )
-            require(
-                int(value) == expected,
-                f"On {name} your function returned {int(value)} bytes, expected {expected}. "
-                f"{_bytes_hint(int(value), space)}",
-            )
-            results.append(f"{expected:,}")
-        return f"{', '.join(results)} bytes on the three test spaces."
+        cases = {name: (space,) for name, space in _probe_spaces().items()}
+        values = run_cases(
+            function,
+            cases,
+            _judge_bytes,
+            failure="your function raised {error}. Hint: loop over "
+            "observation_space.spaces.items().",
+        )
+        return f"{', '.join(f'{int(value):,}' for value in values)} bytes on the three test spaces."
 
     return checked(exercise, answer, check, lambda: observation_bytes)
 
@@ -212,31 +229,128 @@ def _history_batch(space: spaces.Box, batch: int, seed: int) -> torch.Tensor:
 
 def _branch_output(module: nn.Module, values: torch.Tensor) -> torch.Tensor:
     """Runs a branch as the dict encoder does; refuses anything but ``{ENCODER_OUT: tensor}``."""
-    try:
-        out = module({Columns.OBS: values})
-    except Exception as error:  # the learner's module: report whatever it raises
-        raise ExerciseError(
-            f"Calling the built branch on {{Columns.OBS: Tensor{tuple(values.shape)}}} raised "
-            f"{type(error).__name__}: {error}. Hint: forward(self, inputs) reads "
-            "inputs[Columns.OBS], a tensor of shape (batch, steps, features)."
-        ) from error
-    if isinstance(out, torch.Tensor):
-        raise ExerciseError(
-            "The built branch returned a bare tensor. The dict encoder reads every branch's "
-            "output as branch(...)[ENCODER_OUT], as RLlib's encoders return it. Hint: return "
-            "{ENCODER_OUT: features} (from ray.rllib.core.models.base import ENCODER_OUT)."
-        )
+    out = run_learner(
+        module,
+        {Columns.OBS: values},
+        failure=f"Calling the built branch on {{Columns.OBS: Tensor{tuple(values.shape)}}} "
+        "raised {error}. Hint: forward(self, inputs) reads inputs[Columns.OBS], a tensor of "
+        "shape (batch, steps, features).",
+    )
+    bare = "a bare tensor" if isinstance(out, torch.Tensor) else describe(out)
     require(
         isinstance(out, Mapping) and ENCODER_OUT in out,
-        f"The built branch returned {describe(out)}; expected a dict with the key "
-        f"{ENCODER_OUT!r}. Hint: return {{ENCODER_OUT: features}}.",
+        f"The built branch returned {bare}; the dict encoder reads every branch's output as "
+        "branch(...)[ENCODER_OUT], as RLlib's encoders return it. Hint: return "
+        "{ENCODER_OUT: features} (from ray.rllib.core.models.base import ENCODER_OUT).",
     )
     features = out[ENCODER_OUT]
-    require(
-        isinstance(features, torch.Tensor),
-        f"out[ENCODER_OUT] is {describe(features)}, not a tensor.",
-    )
+    require(isinstance(features, torch.Tensor), f"out[ENCODER_OUT] is {describe(features)}.")
     return features
+
+
+def _require_branch_config(config: Any, space: spaces.Box, width: int) -> None:
+    """An instance of a ``ModelConfig`` subclass with the key's ``input_dims`` and ``width``."""
+    require(
+        not isinstance(config, nn.Module),
+        f"This is a network ({type(config).__name__}), not a config: the dict encoder calls "
+        ".build() on each branch's config. Hint: a @dataclasses.dataclass subclass of "
+        "ModelConfig whose build() returns your module; pass an instance.",
+    )
+    name = getattr(config, "__name__", "")
+    require(
+        not isinstance(config, type),
+        f"This is the class {name}, not an instance. Hint: {name}(input_dims={space.shape}, ...).",
+    )
+    require(
+        isinstance(config, ModelConfig),
+        f"Expected an instance of a ModelConfig subclass, got {describe(config)}. Hint: "
+        "class HistoryBranchConfig(ModelConfig) with the @dataclasses.dataclass "
+        "decorator (from ray.rllib.core.models.configs import ModelConfig).",
+    )
+    dims = config.output_dims
+    require(
+        dims is not None,
+        "output_dims is None, ModelConfig's default. The dict encoder adds up its "
+        "branches' output_dims to size the trunk's first layer. Hint: a property "
+        f"output_dims returning ({width},).",
+    )
+    require(
+        tuple(dims) == (width,),
+        f"output_dims is {tuple(dims)}, the exercise asks for ({width},). Hint: return "
+        "(self.width,) from the output_dims property.",
+    )
+    require(
+        config.input_dims is not None and tuple(config.input_dims) == space.shape,
+        f"input_dims is {config.input_dims!r}; record the key's shape {space.shape} "
+        f"there (RLlib's configs do). Hint: HistoryBranchConfig(input_dims={space.shape}, "
+        "...), and size the first layer from it in build().",
+    )
+
+
+def _require_branch_module(module: Any, space: spaces.Box, width: int) -> None:
+    """A module with parameters; per row, every step read, not linear."""
+    require(
+        isinstance(module, nn.Module), f"build() returned {describe(module)}, not an nn.Module."
+    )
+    require(
+        count_params(module) > 0,
+        "The built branch has no trainable parameters. Hint: create its layers in "
+        "__init__ as attributes (e.g. self.layers = nn.Sequential(...)).",
+    )
+    module.eval()
+    for batch in (16, 1):
+        features = _branch_output(module, _history_batch(space, batch, seed=batch))
+        require(
+            tuple(features.shape) == (batch, width),
+            f"On a batch of {batch} the branch returns shape {tuple(features.shape)}, "
+            f"expected ({batch}, {width}). Hint: flatten each row only, "
+            "nn.Flatten() or values.reshape(len(values), -1), never reshape(-1).",
+        )
+    values = _history_batch(space, 16, seed=0).requires_grad_(True)
+    features = _branch_output(module, values)
+    rows = torch.autograd.grad(features[0].sum(), values, retain_graph=True)[0]
+    require(
+        bool((rows[1:] == 0).all()),
+        "Row 0 of the output depends on other rows of the batch: the branch mixes "
+        "observations. Hint: keep the batch axis first and flatten within each row.",
+    )
+    gradient = torch.autograd.grad(features.sum(), values)[0].abs().sum(dim=0)
+    unread = [step for step in range(space.shape[0]) if float(gradient[step].sum()) == 0.0]
+    require(
+        not unread,
+        f"The output does not depend on the readings of steps {unread} of the history "
+        "(their gradient is zero): the branch drops them. Hint: feed every step, e.g. "
+        "the whole (steps, features) history flattened into one Linear layer.",
+    )
+    inputs = values.detach()
+    at_zero = _branch_output(module, torch.zeros_like(inputs))
+    doubled = _branch_output(module, 2 * inputs) - at_zero
+    single = _branch_output(module, inputs) - at_zero
+    require(
+        not torch.allclose(doubled, 2 * single, atol=1e-5),
+        "The branch is linear (doubling the input doubles its change), so it and the "
+        "trunk's first layer collapse into one linear map. Hint: end with an activation, "
+        "nn.ReLU().",
+    )
+
+
+def _require_in_dict_encoder(config: ModelConfig, observation_space: spaces.Dict, key: str) -> None:
+    """The course's dict encoder runs with the branch for ``key`` and the course's for the rest."""
+    branches = {
+        other: config if other == key else branch_config(other, space, {"branch_hiddens": [8]})
+        for other, space in observation_space.spaces.items()
+    }
+
+    def encode() -> torch.Tensor:
+        encoder = DictEncoderConfig(branch_configs=branches, trunk_hidden_dims=(16,)).build()
+        return encoder({Columns.OBS: _space_batch(observation_space, 4, seed=1)})[ENCODER_OUT]
+
+    latent = run_learner(encode, failure="The dict encoder with your branch raised {error}.")
+    require(
+        tuple(latent.shape) == (4, 16),
+        f"The dict encoder with your branch gave shape {tuple(latent.shape)}, expected "
+        "(4, 16): is output_dims the width the module really outputs?",
+    )
 
 
 def check_history_branch(
@@ -249,12 +363,10 @@ def check_history_branch(
 ) -> ModelConfig:
     """Exercise 7.2: a ``ModelConfig`` whose ``build()`` gives the branch of a history key.
 
-    The config says its ``output_dims`` (``(width,)``, which sizes the trunk) and records the
-    key's shape in ``input_dims``; the built module reads ``{Columns.OBS: Tensor[B, steps,
-    features]}`` and returns ``{ENCODER_OUT: Tensor[B, width]}``; each row depends on its
-    own observation only, on every reading of the history, and not only linearly (its last
-    layer has an activation); and the course's :class:`DictEncoder` runs with it as one of
-    its branches.
+    The config has ``output_dims`` ``(width,)`` (it sizes the trunk) and the key's shape as
+    ``input_dims``; the module maps ``{Columns.OBS: Tensor[B, steps, features]}`` to
+    ``{ENCODER_OUT: Tensor[B, width]}``, each row from its own observation, every step read,
+    not linearly; the course's :class:`DictEncoder` runs with it as a branch.
 
     Args:
         answer: The learner's config instance, or None.
@@ -269,114 +381,15 @@ def check_history_branch(
     space = observation_space[key]
 
     def check(config: Any) -> str:
-        require(
-            not isinstance(config, nn.Module),
-            f"This is a network ({type(config).__name__}), not a config. The dict encoder "
-            "calls .build() on each branch's config itself. Hint: a @dataclasses.dataclass "
-            "subclass of ModelConfig whose build() returns your module; pass an instance.",
+        _require_branch_config(config, space, width)
+        module = run_learner(
+            config.build,
+            framework="torch",
+            failure="config.build(framework='torch') raised {error}. Hint: def build(self, "
+            "framework='torch'): return HistoryBranch(self).",
         )
-        if isinstance(config, type):
-            raise ExerciseError(
-                f"This is the class {config.__name__}, not an instance. Hint: "
-                f"{config.__name__}(input_dims={space.shape}, ...)."
-            )
-        require(
-            isinstance(config, ModelConfig),
-            f"Expected an instance of a ModelConfig subclass, got {describe(config)}. Hint: "
-            "class HistoryBranchConfig(ModelConfig) with the @dataclasses.dataclass "
-            "decorator (from ray.rllib.core.models.configs import ModelConfig).",
-        )
-        dims = config.output_dims
-        require(
-            dims is not None,
-            "output_dims is None, ModelConfig's default. The dict encoder adds up its "
-            "branches' output_dims to size the trunk's first layer. Hint: a property "
-            f"output_dims returning ({width},).",
-        )
-        require(
-            tuple(dims) == (width,),
-            f"output_dims is {tuple(dims)}, the exercise asks for ({width},). Hint: return "
-            "(self.width,) from the output_dims property.",
-        )
-        require(
-            config.input_dims is not None and tuple(config.input_dims) == space.shape,
-            f"input_dims is {config.input_dims!r}; record the key's shape {space.shape} "
-            f"there (RLlib's configs do). Hint: HistoryBranchConfig(input_dims={space.shape}, "
-            "...), and size the first layer from it in build().",
-        )
-        try:
-            module = config.build(framework="torch")
-        except Exception as error:  # the learner's config: report whatever it raises
-            raise ExerciseError(
-                f"config.build(framework='torch') raised {type(error).__name__}: {error}. "
-                "Hint: def build(self, framework='torch'): return HistoryBranch(self)."
-            ) from error
-        require(
-            isinstance(module, nn.Module),
-            f"build() returned {describe(module)}; the dict encoder keeps its branches in an "
-            "nn.ModuleDict, so build() must return an nn.Module.",
-        )
-        require(
-            count_params(module) > 0,
-            "The built branch has no trainable parameters. Hint: create its layers in "
-            "__init__ as attributes (e.g. self.layers = nn.Sequential(...)).",
-        )
-        module.eval()
-        for batch in (16, 1):
-            features = _branch_output(module, _history_batch(space, batch, seed=batch))
-            require(
-                tuple(features.shape) == (batch, width),
-                f"On a batch of {batch} the branch returns shape {tuple(features.shape)}, "
-                f"expected ({batch}, {width}). Hint: flatten each row only, "
-                "nn.Flatten() or values.reshape(len(values), -1), never reshape(-1).",
-            )
-        values = _history_batch(space, 16, seed=0).requires_grad_(True)
-        features = _branch_output(module, values)
-        rows = torch.autograd.grad(features[0].sum(), values, retain_graph=True)[0]
-        require(
-            bool((rows[1:] == 0).all()),
-            "Row 0 of the output depends on other rows of the batch: the branch mixes "
-            "observations. Hint: keep the batch axis first and flatten within each row.",
-        )
-        gradient = torch.autograd.grad(features.sum(), values)[0].abs().sum(dim=0)
-        unread = [step for step in range(space.shape[0]) if float(gradient[step].sum()) == 0.0]
-        require(
-            not unread,
-            f"The output does not depend on the readings of steps {unread} of the history "
-            "(their gradient is zero): the branch drops them. Hint: feed every step, e.g. "
-            "the whole (steps, features) history flattened into one Linear layer.",
-        )
-        inputs = values.detach()
-        at_zero = _branch_output(module, torch.zeros_like(inputs))
-        doubled = _branch_output(module, 2 * inputs) - at_zero
-        single = _branch_output(module, inputs) - at_zero
-        require(
-            not torch.allclose(doubled, 2 * single, atol=1e-5),
-            "The branch is linear (doubling the input doubles its change), so it and the "
-            "trunk's first layer collapse into one linear map. Hint: end with an activation, "
-            "nn.ReLU().",
-        )
-        others = {k: s for k, s in observation_space.spaces.items() if k != key}
-        encoder_config = DictEncoderConfig(
-            branch_configs={
-                key: config,
-                **{k: branch_config(k, s, {"branch_hiddens": [8]}) for k, s in others.items()},
-            },
-            trunk_hidden_dims=(16,),
-        )
-        try:
-            encoder = encoder_config.build()
-            sample = _space_batch(observation_space, 4, seed=1)
-            latent = encoder({Columns.OBS: sample})[ENCODER_OUT]
-        except Exception as error:  # the learner's branch inside the course's encoder
-            raise ExerciseError(
-                f"The dict encoder with your branch raised {type(error).__name__}: {error}."
-            ) from error
-        require(
-            tuple(latent.shape) == (4, 16),
-            f"The dict encoder with your branch gave shape {tuple(latent.shape)}, expected "
-            "(4, 16): is output_dims the width the module really outputs?",
-        )
+        _require_branch_module(module, space, width)
+        _require_in_dict_encoder(config, observation_space, key)
         return (
             f"obs[{key!r}] {space.shape} -> {width} features, {count_params(module):,} "
             "parameters; the dict encoder runs with it."
@@ -448,6 +461,29 @@ def build_dqn_module(
     return spec.build()
 
 
+def _require_course_branches(
+    encoder: DictEncoder, observation_space: spaces.Dict, key: str, model_config: dict
+) -> None:
+    """One branch per key, ``branch_config``'s for all but ``key``."""
+    require(
+        list(encoder.branches) == list(observation_space.spaces),
+        f"The encoder has branches for {list(encoder.branches)}, the space has the keys "
+        f"{list(observation_space.spaces)}. Hint: one branch per key, in the space's order.",
+    )
+    for other, space in observation_space.spaces.items():
+        if other == key:
+            continue
+        expected = branch_config(other, space, model_config)
+        got = encoder.config.branch_configs[other]
+        require(
+            type(got) is type(expected) and tuple(got.output_dims) == expected.output_dims,
+            f"obs[{other!r}] got a {type(got).__name__} with output_dims "
+            f"{got.output_dims}; branch_config gives a {type(expected).__name__} with "
+            f"{expected.output_dims}. Hint: branch_config(key, space, model_config_dict) "
+            "for every key but the history.",
+        )
+
+
 def check_history_catalog(
     answer: type[Catalog] | None,
     *,
@@ -458,11 +494,9 @@ def check_history_catalog(
 ) -> type[Catalog]:
     """Exercise 7.3: a catalog class whose dict encoder gives the history key its new branch.
 
-    RLlib builds DQN's module from a ``DQNConfig`` with the catalog (:func:`build_dqn_module`);
-    its encoder must be the course's :class:`DictEncoder` with one branch per key, the
-    history key's from the learner's branch and every other key's from
-    :func:`branch_config` (same kind and width); the module's Q-values for a batch of the
-    space's observations have shape ``(batch, 2)`` and depend on the history.
+    RLlib builds DQN's module with the catalog (:func:`build_dqn_module`): one branch per key,
+    :func:`branch_config`'s (same kind and width) for all but the history, and Q-values that
+    depend on the history.
 
     Args:
         answer: The learner's catalog class, or None.
@@ -474,93 +508,58 @@ def check_history_catalog(
     Returns:
         The answer if right, else :class:`ReferenceHistoryDQNCatalog`.
     """
+    branch_hint = (
+        f"Hint: your branch for obs[{key!r}], branch_config(key, space, model_config_dict) for "
+        "every other key."
+    )
 
     def check(catalog_class: Any) -> str:
-        require(
-            isinstance(catalog_class, type),
-            f"Expected the catalog class itself, got {describe(catalog_class)}. RLlib "
-            "instantiates it. Hint: pass HistoryDQNCatalog, not HistoryDQNCatalog(...).",
+        require_class(
+            catalog_class,
+            noun="catalog",
+            expected="the catalog class itself",
+            bases=(Base(DictDQNCatalog, "DQN's Q heads and the course's branches come with it"),),
+            hint="class HistoryDQNCatalog(DictDQNCatalog); pass HistoryDQNCatalog, not "
+            "HistoryDQNCatalog(...).",
         )
-        require(
-            issubclass(catalog_class, DictDQNCatalog),
-            f"{catalog_class.__name__} does not subclass DictDQNCatalog (its bases: "
-            f"{[base.__name__ for base in catalog_class.__mro__[1:-1]]}). Hint: class "
-            "HistoryDQNCatalog(DictDQNCatalog), so DQN's Q heads come with it.",
-        )
-        require(
-            "_get_encoder_config" in vars(catalog_class),
-            f"{catalog_class.__name__} does not override _get_encoder_config, so "
-            f"branch_config is asked for obs[{key!r}] and raises. Hint: a @classmethod "
-            "_get_encoder_config(cls, observation_space, model_config_dict, "
-            "action_space=None) returning a DictEncoderConfig.",
+        require_hook(
+            catalog_class,
+            ENCODER_HOOK,
+            inherited_from=DictDQNCatalog,
+            missing=f"branch_config is asked for obs[{key!r}] and raises",
+            hint=f"a @classmethod {HOOK_SIGNATURE} returning a DictEncoderConfig.",
         )
         # Called directly first: RLlib swallows an error raised while its module builds the
         # catalog and reports an unrelated deprecation instead (rl_module.py:480-492, 109-121).
-        full_model_config = {**dataclasses.asdict(DefaultModelConfig()), **model_config}
-        try:
-            encoder_config = catalog_class._get_encoder_config(
-                observation_space=observation_space,
-                model_config_dict=full_model_config,
-                action_space=spaces.Discrete(2),
-            )
-        except Exception as error:  # the learner's method: report whatever it raises
-            raise ExerciseError(
-                f"{catalog_class.__name__}._get_encoder_config raised "
-                f"{type(error).__name__}: {str(error).rstrip('.')}. Hint: your branch for "
-                f"obs[{key!r}], branch_config(key, space, model_config_dict) for every other key."
-            ) from error
+        encoder_config = run_learner(
+            catalog_class._get_encoder_config,
+            observation_space=observation_space,
+            model_config_dict={**dataclasses.asdict(DefaultModelConfig()), **model_config},
+            action_space=spaces.Discrete(2),
+            failure=f"{catalog_class.__name__}.{ENCODER_HOOK} raised {{error}}. {branch_hint}",
+        )
         require(
             isinstance(encoder_config, DictEncoderConfig),
-            f"_get_encoder_config returned {describe(encoder_config)}; RLlib reads its "
+            f"{ENCODER_HOOK} returned {describe(encoder_config)}; RLlib reads its "
             "output_dims and builds it. Hint: return DictEncoderConfig(branch_configs=..., "
             "trunk_hidden_dims=tuple(model_config_dict['trunk_hiddens'])).",
         )
-        try:
-            module = build_dqn_module(catalog_class, observation_space, model_config)
-        except Exception as error:  # the learner's catalog: report whatever it raises
-            raise ExerciseError(
-                f"RLlib could not build DQN's module with your catalog: "
-                f"{type(error).__name__}: {str(error).rstrip('.')}. Hint: your branch for "
-                f"obs[{key!r}], branch_config(key, space, model_config_dict) for every other key."
-            ) from error
-        encoder = module.encoder
-        require(
-            isinstance(encoder, DictEncoder),
-            f"The module's encoder is a {type(encoder).__name__}, not the course's "
-            "DictEncoder. Hint: return a DictEncoderConfig(branch_configs=..., "
-            "trunk_hidden_dims=...) from _get_encoder_config.",
+        module = run_learner(
+            build_dqn_module,
+            catalog_class,
+            observation_space,
+            model_config,
+            failure=f"RLlib could not build DQN's module with your catalog: {{error}}. "
+            f"{branch_hint}",
         )
-        require(
-            list(encoder.branches) == list(observation_space.spaces),
-            f"The encoder has branches for {list(encoder.branches)}, the space has the keys "
-            f"{list(observation_space.spaces)}. Hint: one branch per key, in the space's order.",
-        )
-        branch_configs = encoder.config.branch_configs
-        for other, space in observation_space.spaces.items():
-            if other == key:
-                continue
-            expected = branch_config(other, space, model_config)
-            got = branch_configs[other]
-            require(
-                type(got) is type(expected) and tuple(got.output_dims) == expected.output_dims,
-                f"obs[{other!r}] got a {type(got).__name__} with output_dims "
-                f"{got.output_dims}; branch_config gives a {type(expected).__name__} with "
-                f"{expected.output_dims}. Hint: branch_config(key, space, model_config_dict) "
-                "for every key but the history.",
-            )
+        _require_course_branches(module.encoder, observation_space, key, model_config)
         batch = _space_batch(observation_space, 8, seed=2)
         history = batch[key].float().requires_grad_(True)
-        try:
-            q_values = module.compute_q_values({Columns.OBS: {**batch, key: history}})[QF_PREDS]
-        except Exception as error:  # the learner's module: report whatever it raises
-            raise ExerciseError(
-                f"compute_q_values on a batch of the space's observations raised "
-                f"{type(error).__name__}: {error}."
-            ) from error
-        require(
-            tuple(q_values.shape) == (8, 2),
-            f"Q-values of shape {tuple(q_values.shape)}, expected (8, 2).",
-        )
+        q_values = run_learner(
+            module.compute_q_values,
+            {Columns.OBS: {**batch, key: history}},
+            failure="compute_q_values on a batch of the space's observations raised {error}.",
+        )[QF_PREDS]
         (gradient,) = torch.autograd.grad(q_values.sum(), history)
         require(
             float(gradient.abs().sum()) > 0,
@@ -568,7 +567,7 @@ def check_history_catalog(
             "one of branch_configs, so its features reach the trunk.",
         )
         description = ", ".join(
-            f"{name} {count_params(branch):,}" for name, branch in encoder.branches.items()
+            f"{name} {count_params(branch):,}" for name, branch in module.encoder.branches.items()
         )
         return (
             f"RLlib built DQN's module with your catalog; branch parameters: {description}; "

@@ -3,29 +3,41 @@
 - :func:`check_ppo_catalog`: Exercise 8.1, PPO's catalog with the dict encoder, compared with
   :class:`course_utils.models.DictPPOCatalog` by the actor-critic encoder it configures.
 - :func:`check_ppo_config`: Exercise 8.2, the ``PPOConfig()`` chain written from the
-  settings, compared field by field (and by the network it builds) with
-  :func:`course_utils.ppo.build_ppo_config`.
+  settings, compared through :data:`course_utils.ppo.PPO_CONFIG` (and by the network it
+  builds) with :func:`course_utils.ppo.build_ppo_config`.
 - :func:`check_greedy_actions`: Exercise 8.3, the greedy action of a PPO module from its
   ``action_dist_inputs``, compared with :func:`course_utils.evaluation.module_policy`.
 """
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 from ray.rllib.algorithms.algorithm import Algorithm
-from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.algorithms.ppo.ppo_catalog import PPOCatalog
 from ray.rllib.core.models.catalog import Catalog
 from ray.rllib.core.rl_module.rl_module import RLModule
 
-from course_utils.checkers.base import ExerciseError, checked, describe, require
+from course_utils.checkers.base import (
+    Base,
+    ExerciseError,
+    checked,
+    config_differences,
+    describe,
+    difference_line,
+    require,
+    require_class,
+    require_hook,
+    run_learner,
+    stage_difference,
+    stage_difference_text,
+)
+from course_utils.checkers.models import ENCODER_HOOK, HOOK_SIGNATURE, NO_DICT_ENCODER
 from course_utils.envs import dict_observation_space
 from course_utils.evaluation import module_action_scores, module_policy
 from course_utils.models import (
@@ -33,15 +45,32 @@ from course_utils.models import (
     DictEncoderConfig,
     DictPPOCatalog,
     dict_encoder_config,
+    module_of_config,
 )
-from course_utils.ppo import PPOSettings, build_ppo_config
-from course_utils.training import module_of_config
+from course_utils.ppo import PPO_CONFIG, PPOSettings, build_ppo_config
 
 # --- Exercise 8.1: PPO's catalog with the dict encoder ---------------------------------------
 
 PROBE_MODEL_CONFIG = {"branch_hiddens": [8], "trunk_hiddens": [16], "vf_share_layers": True}
 """The model config :func:`check_ppo_catalog` builds the learner's catalog with (small widths,
 so a catalog that ignores them shows)."""
+
+MIXIN_FIRST = (
+    "put it first, class MyPPOCatalog(DictEncoderCatalogMixin, PPOCatalog): Python "
+    "looks methods up left to right, so with PPOCatalog first RLlib's own "
+    f"{ENCODER_HOOK} (which has no encoder for a Dict) wins"
+)
+"""The fix for the commonest 8.1 mistake, the mixin after ``PPOCatalog``."""
+
+
+def _override_hint(catalog_class: type) -> str:
+    """The fix for a catalog whose encoder hook is RLlib's own: the mixin order, or an override."""
+    if issubclass(catalog_class, DictEncoderCatalogMixin):
+        return f"the mixin comes after PPOCatalog; {MIXIN_FIRST}."
+    return (
+        f"override the classmethod {HOOK_SIGNATURE} to return dict_encoder_config("
+        "observation_space, model_config_dict), or use DictEncoderCatalogMixin."
+    )
 
 
 def check_ppo_catalog(answer: Any, *, exercise: str) -> type[PPOCatalog]:
@@ -63,63 +92,42 @@ def check_ppo_catalog(answer: Any, *, exercise: str) -> type[PPOCatalog]:
     expected = dict_encoder_config(space, PROBE_MODEL_CONFIG)
 
     def check(catalog_class: Any) -> str:
-        require(
-            isinstance(catalog_class, type),
-            f"Expected a class, got {describe(catalog_class)}. Hint: the exercise asks for the "
-            "class itself (class MyPPOCatalog(...): ...), not an instance; RLModuleSpec takes "
-            "catalog_class=MyPPOCatalog.",
+        require_class(
+            catalog_class,
+            noun="catalog",
+            expected="a class (the catalog class itself: RLModuleSpec takes catalog_class=...)",
+            bases=(Base(PPOCatalog, "PPO's module needs PPO's heads"),),
+            not_bases=(
+                Base(
+                    DQNCatalog,
+                    "PPO's module asks its catalog for an actor-critic encoder and a policy "
+                    "head, which DQN's catalog does not build",
+                ),
+            ),
+            hint="class MyPPOCatalog(DictEncoderCatalogMixin, PPOCatalog), or subclass "
+            f"PPOCatalog (from ray.rllib.algorithms.ppo.ppo_catalog) with {ENCODER_HOOK} "
+            "overridden.",
         )
-        require(
-            not issubclass(catalog_class, DQNCatalog),
-            f"{catalog_class.__name__} is a DQNCatalog: PPO's module asks its catalog for an "
-            "actor-critic encoder and a policy head, which DQN's catalog does not build. "
-            "Hint: subclass PPOCatalog (from ray.rllib.algorithms.ppo.ppo_catalog).",
+        require_hook(
+            catalog_class,
+            ENCODER_HOOK,
+            inherited_from=Catalog,
+            missing=NO_DICT_ENCODER,
+            hint=_override_hint(catalog_class),
         )
-        require(
-            issubclass(catalog_class, PPOCatalog),
-            f"{catalog_class.__name__} does not subclass PPOCatalog (its bases: "
-            f"{[base.__name__ for base in catalog_class.__mro__[1:-1]]}). Hint: "
-            "class MyPPOCatalog(DictEncoderCatalogMixin, PPOCatalog), or PPOCatalog with "
-            "_get_encoder_config overridden.",
+        catalog = run_learner(
+            catalog_class,
+            space,
+            spaces.Discrete(2),
+            dict(PROBE_MODEL_CONFIG),
+            failure=f"Building {catalog_class.__name__} for the dict CartPole raised {{error}}. "
+            f"Hint: if you used the mixin, {MIXIN_FIRST}.",
         )
-        own = inspect.getattr_static(catalog_class, "_get_encoder_config")
-        if getattr(own, "__func__", None) is Catalog._get_encoder_config.__func__:
-            raise ExerciseError(
-                f"{catalog_class.__name__} uses RLlib's own Catalog._get_encoder_config, which "
-                "has no encoder for a Dict. Hint: "
-                + (
-                    "the mixin comes after PPOCatalog; put it first, class MyPPOCatalog("
-                    "DictEncoderCatalogMixin, PPOCatalog): Python looks methods up left to "
-                    "right, so RLlib's own method wins."
-                    if issubclass(catalog_class, DictEncoderCatalogMixin)
-                    else "override the classmethod _get_encoder_config(cls, observation_space, "
-                    "model_config_dict, action_space=None) to return dict_encoder_config("
-                    "observation_space, model_config_dict), or use DictEncoderCatalogMixin."
-                )
-            )
-        require(
-            isinstance(own, classmethod),
-            f"{catalog_class.__name__}._get_encoder_config is a plain method. Hint: mark it "
-            "@classmethod: RLlib calls it on the class too (Catalog.get_tokenizer_config calls "
-            "cls._get_encoder_config), where a plain method gets no cls.",
-        )
-        try:
-            catalog = catalog_class(space, spaces.Discrete(2), dict(PROBE_MODEL_CONFIG))
-        except Exception as error:  # RLlib raises many types for a Dict it cannot encode.
-            raise ExerciseError(
-                f"Building {catalog_class.__name__} for the dict CartPole failed "
-                f"({type(error).__name__}: {str(error)[:200]}). Hint: if you used the mixin, "
-                "put it first, class MyPPOCatalog(DictEncoderCatalogMixin, PPOCatalog): Python "
-                "looks methods up left to right, so with PPOCatalog first RLlib's own "
-                "_get_encoder_config (which has no encoder for a Dict) wins."
-            ) from error
         base = catalog.actor_critic_encoder_config.base_encoder_config
         require(
             isinstance(base, DictEncoderConfig),
             f"The actor-critic encoder wraps a {type(base).__name__}, not the DictEncoderConfig. "
-            "Hint: override the classmethod _get_encoder_config(cls, observation_space, "
-            "model_config_dict, action_space=None) to return dict_encoder_config("
-            "observation_space, model_config_dict); PPOCatalog.__init__ wraps what it returns.",
+            f"Hint: {_override_hint(catalog_class)} PPOCatalog.__init__ wraps what it returns.",
         )
         require(
             base == expected,
@@ -140,96 +148,80 @@ def check_ppo_catalog(answer: Any, *, exercise: str) -> type[PPOCatalog]:
 
 # --- Exercise 8.2: the PPOConfig chain -------------------------------------------------------
 
-TRAINING_FIELDS = {
-    "lr": "lr",
-    "gamma": "gamma",
-    "lambda_": "lambda_",
-    "clip_param": "clip_param",
-    "vf_loss_coeff": "vf_loss_coeff",
-    "entropy_coeff": "entropy_coeff",
-    "train_batch_size_per_learner": "train_batch_size",
-    "minibatch_size": "minibatch_size",
-    "num_epochs": "num_epochs",
-    "grad_clip": "grad_clip",
+CONFIG_NOTES = {
+    "num_env_runners": "PPOConfig's own default is 2 remote sampling processes; on 2 cores "
+    "they would compete with the learner, so sample in this process: "
+    ".env_runners(num_env_runners=0, ...)",
 }
-"""``.training(...)`` arguments the run depends on, and the settings field each comes from."""
-
-ENV_RUNNER_FIELDS = ("num_env_runners", "num_envs_per_env_runner")
-"""``.env_runners(...)`` arguments, each from the settings field of the same name."""
+"""Advice added to a differing :data:`~course_utils.ppo.PPO_CONFIG` argument's line."""
 
 MODEL_KEYS = ("branch_hiddens", "trunk_hiddens", "head_fcnet_hiddens")
 """The model-config keys that size the network, quoted when the networks differ."""
 
 
-def _catalog_name(config: AlgorithmConfig) -> str | None:
-    catalog = config.rl_module_spec.catalog_class
-    return getattr(catalog, "__name__", None)
+def _model_differences(answer: PPOConfig, expected: PPOConfig, settings: PPOSettings) -> list[str]:
+    """The model part, which ``configure_model`` writes: the catalog and ``vf_share_layers``."""
+    lines = []
+    catalog = getattr(answer.rl_module_spec.catalog_class, "__name__", None)
+    if catalog != DictPPOCatalog.__name__:
+        lines.append(
+            difference_line(
+                "catalog_class",
+                catalog,
+                DictPPOCatalog.__name__,
+                source="the course's dict encoder",
+                fix=".rl_module(rl_module_spec=RLModuleSpec(catalog_class=DictPPOCatalog), "
+                "model_config={...})",
+            )
+        )
+    shared = answer.model_config.get("vf_share_layers")
+    if shared != settings.vf_share_layers:
+        line = difference_line(
+            "model_config['vf_share_layers']",
+            shared,
+            settings.vf_share_layers,
+            source="settings.vf_share_layers",
+            fix=".rl_module(model_config={'vf_share_layers': ...})",
+        )
+        lines.append(
+            f"{line}. Without the key a PPOConfig's model-config dict reads False: separate "
+            "actor and critic encoders"
+        )
+    return lines
+
+
+def _network_difference(answer: PPOConfig, expected: PPOConfig) -> str | None:
+    """Why the answer's network differs from the course's, once every field matches."""
+    try:
+        mine = module_of_config(answer)
+    except Exception as error:  # RLlib and the catalog raise many types for a bad model.
+        return f"RLlib cannot build the RLModule ({type(error).__name__}: {error})"
+    difference = stage_difference(mine, module_of_config(expected))
+    if difference is None:
+        return None
+    stages = stage_difference_text(*difference, "the settings ask for")
+    yours = {key: answer.model_config.get(key) for key in MODEL_KEYS}
+    ours = {key: expected.model_config.get(key) for key in MODEL_KEYS}
+    return (
+        f"the network differs from the course's ({stages}): model_config {yours}, expected "
+        f"{ours}. Hint: branch_hiddens, "
+        "trunk_hiddens (settings' widths) and head_fcnet_hiddens (settings.head_hiddens), as "
+        "lists"
+    )
 
 
 def ppo_config_mismatches(answer: PPOConfig, settings: PPOSettings) -> list[str]:
     """One line per field where ``answer`` differs from ``build_ppo_config(settings)``.
 
-    Empty: the two configs train the same run (the same fields, the same network).
+    The fields of :data:`~course_utils.ppo.PPO_CONFIG`, then the model; the networks are
+    compared only when every field matches. Empty: the two configs train the same run.
     """
     expected = build_ppo_config(settings)
-    lines = []
-    if answer.num_env_runners != expected.num_env_runners:
-        lines.append(
-            f"num_env_runners: yours {answer.num_env_runners}, expected "
-            f"{expected.num_env_runners} (settings.num_env_runners). PPOConfig's own default is "
-            "2 remote sampling processes; on 2 cores they would compete with the learner, so "
-            "sample in this process: .env_runners(num_env_runners=0, ...)"
-        )
-    for name in ENV_RUNNER_FIELDS[1:]:
-        if getattr(answer, name) != getattr(expected, name):
-            lines.append(
-                f"{name}: yours {getattr(answer, name)!r}, expected {getattr(expected, name)!r} "
-                f"(settings.{name}); set it with .env_runners({name}=...)"
-            )
-    if answer.env != expected.env:
-        lines.append(
-            f"env: yours {answer.env!r}, expected {expected.env!r} (settings.env_id); set it "
-            "with .environment(...)"
-        )
-    for name, source in TRAINING_FIELDS.items():
-        yours, ours = getattr(answer, name), getattr(expected, name)
-        if yours != ours:
-            lines.append(
-                f"{name}: yours {yours!r}, expected {ours!r} (settings.{source}); set it with "
-                f".training({name}=...)"
-            )
-    if answer.seed != expected.seed:
-        lines.append(
-            f"seed: yours {answer.seed!r}, expected {expected.seed!r} (settings.seed); set it "
-            "with .debugging(seed=...)"
-        )
-    catalog = _catalog_name(answer)
-    if catalog != _catalog_name(expected):
-        lines.append(
-            f"catalog_class: yours {catalog!r}, expected 'DictPPOCatalog'; set it with "
-            ".rl_module(rl_module_spec=RLModuleSpec(catalog_class=DictPPOCatalog), "
-            "model_config={...})"
-        )
-    shared = answer.model_config.get("vf_share_layers")
-    if shared != settings.vf_share_layers:
-        lines.append(
-            f"model_config['vf_share_layers']: yours {shared!r}, expected "
-            f"{settings.vf_share_layers!r} (settings.vf_share_layers). Without the key a "
-            "PPOConfig's model-config dict reads False: separate actor and critic encoders"
-        )
+    lines = config_differences(answer, expected, PPO_CONFIG, notes=CONFIG_NOTES)
+    lines += _model_differences(answer, expected, settings)
     if not lines:
-        try:
-            mine = module_of_config(answer)
-        except Exception as error:  # RLlib and the catalog raise many types for a bad model.
-            return [f"RLlib cannot build the RLModule ({type(error).__name__}: {error})"]
-        if str(mine) != str(module_of_config(expected)):
-            yours = {key: answer.model_config.get(key) for key in MODEL_KEYS}
-            ours = {key: expected.model_config.get(key) for key in MODEL_KEYS}
-            lines.append(
-                f"the network differs from the course's: model_config {yours}, expected "
-                f"{ours}. Hint: branch_hiddens, trunk_hiddens (settings' widths) and "
-                "head_fcnet_hiddens (settings.head_hiddens), as lists"
-            )
+        network = _network_difference(answer, expected)
+        lines += [network] if network else []
     return lines
 
 
@@ -276,6 +268,13 @@ def check_ppo_config(answer: Any, *, exercise: str, settings: PPOSettings) -> PP
 GreedyFunction = Callable[[RLModule, Mapping[str, np.ndarray]], Any]
 """The exercise's function: a PPO module and a batch of dict observations in, actions out."""
 
+CALL_FAILED = (
+    "Calling it failed ({error}). Hint: convert the batch with {Columns.OBS: {key: "
+    "torch.as_tensor(value) ...}}, call module.forward_inference(batch), read "
+    "Columns.ACTION_DIST_INPUTS."
+)
+"""The message when the learner's function raises (usually: the NumPy batch passed as is)."""
+
 
 def check_greedy_actions(
     answer: Any, *, exercise: str, module: RLModule, observations: Mapping[str, np.ndarray]
@@ -307,15 +306,8 @@ def check_greedy_actions(
             callable(function),
             f"Expected a function greedy_actions(module, observations), got {describe(function)}.",
         )
-        try:
-            actions = np.asarray(function(module, observations))
-            again = np.asarray(function(module, observations))
-        except Exception as error:  # the learner's code can fail in any way
-            raise ExerciseError(
-                f"Calling it failed ({type(error).__name__}: {error}). Hint: convert the "
-                "batch with {Columns.OBS: {key: torch.as_tensor(value) ...}}, call "
-                "module.forward_inference(batch), read Columns.ACTION_DIST_INPUTS."
-            ) from error
+        actions = np.asarray(run_learner(function, module, observations, failure=CALL_FAILED))
+        again = np.asarray(run_learner(function, module, observations, failure=CALL_FAILED))
         require(
             actions.shape != scores.shape,
             f"It returned an array of shape {actions.shape}: one score per action per row, "
@@ -334,9 +326,8 @@ def check_greedy_actions(
             "action distribution (what exploration does). Greedy is deterministic: the "
             "argmax of the logits.",
         )
-        opposite = scores.argmin(axis=-1)
         require(
-            not np.array_equal(actions, opposite),
+            not np.array_equal(actions, scores.argmin(axis=-1)),
             "It picks the action of the smallest logit. Hint: argmax, not argmin: a larger "
             "logit is a more probable action.",
         )

@@ -2,7 +2,8 @@
 
 - :func:`check_replay_ratio`: Exercise 6.1, the replay ratio RLlib's own DQN gets with
   remote env runners.
-- :func:`check_head_command`: Exercise 6.2, the ``ray start --head`` command line.
+- :func:`check_head_command`: Exercise 6.2, the ``ray start --head`` command line, read by
+  Ray's own parser and compared option by option (:data:`HEAD_OPTIONS`).
 - :func:`check_sweep_config`: Exercise 6.3, the grid of a Ray Tune sweep.
 """
 
@@ -19,7 +20,8 @@ from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.rllib.algorithms.dqn.dqn import calculate_rr_weights
 from ray.scripts.scripts import start as ray_start_command
 
-from course_utils.checkers.base import ExerciseError, checked, describe, require
+from course_utils.checkers.base import ExerciseError, checked, describe, known_slip, require
+from course_utils.checkers.training import sampled_per_training_step
 from course_utils.cluster import head_command, ray_executable
 from course_utils.dqn import CourseDQN
 from course_utils.training import DQNSettings, build_config
@@ -28,25 +30,15 @@ from course_utils.tuning import DEFAULT_SEEDS, DEFAULT_VALUES, grid_config, swee
 # --- Exercise 6.1: the replay ratio of RLlib's DQN with remote env runners -----------------
 
 
-def sampled_per_training_step(settings: DQNSettings) -> int:
-    """Env steps one sampling round collects: every remote env runner, else the local one.
-
-    RLlib's ``synchronous_parallel_sample`` samples on the local env runner only when there
-    are no remote ones.
-    """
-    runners = max(settings.num_env_runners, 1)
-    return runners * settings.num_envs_per_env_runner * settings.rollout_fragment_length
-
-
 def stock_replay_ratio(settings: DQNSettings) -> float:
     """Transitions RLlib's own DQN trains on per transition sampled, for these settings.
 
     Its training step samples ``store_weight`` rounds and then runs ``train_weight`` updates
-    of ``train_batch_size``, the weights from RLlib's ``calculate_rr_weights``, which counts
+    of ``minibatch_size``, the weights from RLlib's ``calculate_rr_weights``, which counts
     ``num_env_runners + 1`` runners sampling.
     """
     store_weight, train_weight = calculate_rr_weights(build_config(settings))
-    trained = train_weight * settings.train_batch_size
+    trained = train_weight * settings.minibatch_size
     return trained / (store_weight * sampled_per_training_step(settings))
 
 
@@ -63,49 +55,47 @@ def check_replay_ratio(answer: Any, *, exercise: str, settings: DQNSettings) -> 
         The answer if right, else :func:`stock_replay_ratio`.
     """
     expected = stock_replay_ratio(settings)
-    intensity = settings.training_intensity
-    runners = settings.num_env_runners
+    intensity, runners = settings.training_intensity, settings.num_env_runners
     store_weight, train_weight = calculate_rr_weights(build_config(settings))
+    slips = [
+        (
+            intensity,
+            "is training_intensity, what CourseDQN gets: it counts the env steps it actually "
+            "sampled. RLlib's DQN turns training_intensity into whole updates per sampling "
+            "round with calculate_rr_weights, which counts num_env_runners + 1 = "
+            f"{runners + 1} runners sampling. How many sample?",
+        ),
+        (
+            train_weight,
+            "is the number of updates per training step; each trains on "
+            f"minibatch_size={settings.minibatch_size} transitions. Divide the transitions "
+            "trained on by the env steps sampled in the same step.",
+        ),
+        (
+            intensity * runners / (runners + 1) if runners else intensity,
+            f"has the correction upside down: RLlib expects {runners + 1} runners to sample but "
+            f"only {max(runners, 1)} do, so it trains MORE per sampled transition than asked, "
+            "not less.",
+        ),
+    ]
 
     def check(ratio: Any) -> str:
         require(
             isinstance(ratio, numbers.Real) and not isinstance(ratio, bool),
-            f"Expected a number (transitions trained on per transition sampled), got "
+            "Expected a number (transitions trained on per transition sampled), got "
             f"{describe(ratio)}.",
         )
-        require(
-            not (math.isclose(ratio, intensity) and not math.isclose(expected, intensity)),
-            f"{ratio:g} is training_intensity, what CourseDQN gets: it counts the env steps "
-            "it actually sampled. RLlib's DQN turns training_intensity into whole updates per "
-            f"sampling round with calculate_rr_weights, which counts num_env_runners + 1 = "
-            f"{runners + 1} runners sampling. How many sample?",
+        hint = known_slip(ratio, expected, slips, rel_tol=1e-3) or (
+            "is not what RLlib's DQN trains. Hint: updates per step = round(training_intensity "
+            "/ (minibatch_size / (rollout_fragment_length x num_envs_per_env_runner x "
+            "(num_env_runners + 1)))); sampled per step = rollout_fragment_length x "
+            "num_envs_per_env_runner x num_env_runners."
         )
-        require(
-            not (math.isclose(ratio, train_weight) and not math.isclose(expected, train_weight)),
-            f"{ratio:g} is the number of updates per training step; each trains on "
-            f"train_batch_size={settings.train_batch_size} transitions. Divide the transitions "
-            "trained on by the env steps sampled in the same step.",
-        )
-        inverse = intensity * runners / (runners + 1) if runners else intensity
-        require(
-            not (
-                math.isclose(ratio, inverse, rel_tol=1e-3) and not math.isclose(expected, inverse)
-            ),
-            f"{ratio:g} has the correction upside down: RLlib expects {runners + 1} runners "
-            f"to sample but only {max(runners, 1)} do, so it trains MORE per sampled "
-            "transition than asked, not less.",
-        )
-        require(
-            math.isclose(float(ratio), expected, rel_tol=1e-6),
-            f"{ratio:g} is not what RLlib's DQN trains. Hint: updates per step = "
-            "round(training_intensity / (train_batch_size / (rollout_fragment_length x "
-            "num_envs_per_env_runner x (num_env_runners + 1)))); sampled per step = "
-            "rollout_fragment_length x num_envs_per_env_runner x num_env_runners.",
-        )
-        sampled = store_weight * sampled_per_training_step(settings)
+        require(math.isclose(ratio, expected, rel_tol=1e-6), f"{ratio:g} {hint}")
         return (
             f"with {runners} remote env runner(s), {train_weight} updates of "
-            f"{settings.train_batch_size} follow every {sampled} env steps sampled: "
+            f"{settings.minibatch_size} follow every "
+            f"{store_weight * sampled_per_training_step(settings)} env steps sampled: "
             f"{expected:g} trained per transition sampled, for a training_intensity of "
             f"{intensity:g}."
         )
@@ -114,6 +104,36 @@ def check_replay_ratio(answer: Any, *, exercise: str, settings: DQNSettings) -> 
 
 
 # --- Exercise 6.2: the head node's command line ------------------------------------------------
+
+HEAD_OPTIONS = {
+    "head": "Without --head, ray start joins an existing cluster (it would want --address); a "
+    "new cluster starts with its head node.",
+    "port": "The head listens on port {value}, expected port ({expected}): the driver connects "
+    "to 127.0.0.1:port.",
+    "num_cpus": "--num-cpus is {value}, expected {expected}: without it Ray offers every core it "
+    "detects.",
+    "object_store_memory": "--object-store-memory is {value}, expected {expected} "
+    "(object_store_bytes). The value is in bytes, not MiB.",
+    "include_dashboard": "Turn the dashboard off (--include-dashboard=false): the course does not "
+    "use it, and it is one more server on the machine.",
+    "disable_usage_stats": "Add --disable-usage-stats: in a non-interactive terminal ray start "
+    "otherwise turns usage-statistics reporting on without asking.",
+    "temp_dir": "--temp-dir is {value!r}, expected temp_dir ({expected}): ray start writes the "
+    "new cluster's address into <temp dir>/ray_current_cluster, and with the default /tmp/ray "
+    "every later plain ray.init() on this machine would join this cluster instead of starting "
+    "its own.",
+    "block": "Add --block: without it ray start returns and leaves the cluster in the "
+    "background, where only `ray stop` ends it, and that stops every Ray on the machine. With "
+    "--block the process stays, and stopping it stops this cluster.",
+}
+"""Exercise 6.2: each ``ray start`` parameter the checker compares, in order, and its message
+when it differs (``{value}`` is the command's, ``{expected}`` the exercise's)."""
+
+UNSET_OPTIONS = {
+    "object_store_memory": "The object store has no size: Ray then takes 30% of the machine's "
+    "memory. Hint: --object-store-memory=<bytes>.",
+}
+"""Exercise 6.2: the message for a parameter of :data:`HEAD_OPTIONS` left out altogether."""
 
 
 def check_head_command(
@@ -141,11 +161,16 @@ def check_head_command(
     Returns:
         The answer (as a list of strings) if right, else :func:`course_utils.cluster.head_command`.
     """
-
-    def reference() -> list[str]:
-        return head_command(
-            port=port, temp_dir=temp_dir, num_cpus=num_cpus, object_store_memory=object_store_memory
-        )
+    expected = {
+        "head": True,
+        "port": port,
+        "num_cpus": num_cpus,
+        "object_store_memory": object_store_memory,
+        "include_dashboard": False,
+        "disable_usage_stats": True,
+        "temp_dir": Path(temp_dir),
+        "block": True,
+    }
 
     def check(command: Any) -> str:
         require(
@@ -168,59 +193,21 @@ def check_head_command(
         except Exception as error:  # Ray's click parser refusing an option (a usage error)
             message = error.format_message() if hasattr(error, "format_message") else error
             raise ExerciseError(f"ray start refuses these options: {message}") from error
-        require(
-            params["head"],
-            "Without --head, ray start joins an existing cluster (it would want --address); "
-            "a new cluster starts with its head node.",
-        )
-        require(
-            params["port"] == port,
-            f"The head listens on port {params['port']}, expected port ({port}): the driver "
-            "connects to 127.0.0.1:port.",
-        )
-        require(
-            params["num_cpus"] == num_cpus,
-            f"--num-cpus is {params['num_cpus']}, expected {num_cpus}: without it Ray offers "
-            "every core it detects.",
-        )
-        memory = params["object_store_memory"]
-        require(
-            memory is not None,
-            "The object store has no size: Ray then takes 30% of the machine's memory. Hint: "
-            "--object-store-memory=<bytes>.",
-        )
-        require(
-            memory == object_store_memory,
-            f"--object-store-memory is {memory}, expected {object_store_memory} "
-            f"(object_store_bytes). The value is in bytes, not MiB.",
-        )
-        require(
-            params["include_dashboard"] is False,
-            "Turn the dashboard off (--include-dashboard=false): the course does not use it, "
-            "and it is one more server on the machine.",
-        )
-        require(
-            params["disable_usage_stats"],
-            "Add --disable-usage-stats: in a non-interactive terminal ray start otherwise "
-            "turns usage-statistics reporting on without asking.",
-        )
-        require(
-            params["temp_dir"] is not None and Path(params["temp_dir"]) == Path(temp_dir),
-            f"--temp-dir is {params['temp_dir']!r}, expected temp_dir ({temp_dir}): ray start "
-            "writes the new cluster's address into <temp dir>/ray_current_cluster, and with "
-            "the default /tmp/ray every later plain ray.init() on this machine would join "
-            "this cluster instead of starting its own.",
-        )
-        require(
-            params["block"],
-            "Add --block: without it ray start returns and leaves the cluster in the "
-            "background, where only `ray stop` ends it, and that stops every Ray on the "
-            "machine. With --block the process stays, and stopping it stops this cluster.",
-        )
+        if params["temp_dir"] is not None:  # compared as paths: "/tmp/x/" is "/tmp/x"
+            params["temp_dir"] = Path(params["temp_dir"])
+        for name, message in HEAD_OPTIONS.items():
+            value = params[name]
+            require(value is not None or name not in UNSET_OPTIONS, UNSET_OPTIONS.get(name, ""))
+            require(value == expected[name], message.format(value=value, expected=expected[name]))
         return (
-            f"a head node on the given port with {num_cpus} CPUs, {memory // 1024**2} MiB of "
-            "object store, no dashboard or usage statistics, its own temp dir, in the "
-            "foreground."
+            f"a head node on the given port with {num_cpus} CPUs, "
+            f"{object_store_memory // 1024**2} MiB of object store, no dashboard or usage "
+            "statistics, its own temp dir, in the foreground."
+        )
+
+    def reference() -> list[str]:
+        return head_command(
+            port=port, temp_dir=temp_dir, num_cpus=num_cpus, object_store_memory=object_store_memory
         )
 
     return [str(word) for word in checked(exercise, answer, check, reference)]
@@ -234,21 +221,17 @@ def _grid_values(value: Any, name: str, example: str) -> list[Any]:
     ``value`` is not one."""
     if isinstance(value, dict) and set(value) == {"grid_search"}:
         return list(value["grid_search"])
-    if isinstance(value, tune.search.sample.Domain):
-        raise ExerciseError(
-            f"{name} is a {type(value).__name__} search space (tune.choice, tune.uniform, ...): "
-            "Tune samples one value per trial at random. A grid tries every value: "
-            f"tune.grid_search({example})."
-        )
+    require(
+        not isinstance(value, tune.search.sample.Domain),
+        f"{name} is a {type(value).__name__} search space (tune.choice, tune.uniform, ...): "
+        "Tune samples one value per trial at random. A grid tries every value: "
+        f"tune.grid_search({example}).",
+    )
     if isinstance(value, list | tuple):
-        hint = (
-            " To RLlib a list of (timestep, value) pairs for lr is a learning-rate schedule."
-            if name == "lr"
-            else ""
-        )
+        schedule = " To RLlib a list of (timestep, value) pairs for lr is a learning-rate schedule."
         raise ExerciseError(
             f"{name} is the plain list {value!r}, which Tune passes to every trial as it is."
-            f"{hint} Wrap the values: tune.grid_search({example})."
+            f"{schedule if name == 'lr' else ''} Wrap the values: tune.grid_search({example})."
         )
     raise ExerciseError(
         f"{name} is {describe(value)}: one value, so every trial gets the same. Hint: "
@@ -274,7 +257,6 @@ def check_sweep_config(
         The answer if right, else :func:`course_utils.tuning.grid_config` of the course's
         learning rates and ``seeds``.
     """
-    lr_example = "[5e-4, 2.3e-3]"
 
     def check(config: Any) -> str:
         require(
@@ -287,7 +269,7 @@ def check_sweep_config(
             f"The config builds {getattr(config.algo_class, '__name__', config.algo_class)}, "
             "not the course's CourseDQN: start from base_config instead of a new DQNConfig().",
         )
-        rates = _grid_values(config.lr, "lr", lr_example)
+        rates = _grid_values(config.lr, "lr", "[5e-4, 2.3e-3]")
         require(
             2 <= len(rates) <= 4,
             f"The grid has {len(rates)} learning rate(s); take 2 to 4 (every one more costs "
@@ -309,16 +291,14 @@ def check_sweep_config(
             and len(set(seeds_given)) == 2,
             f"The seeds {seeds_given} must be two different integers >= 0.",
         )
-        base = sweep_base_config(settings).to_dict()
-        given = config.to_dict()
+        base, given = sweep_base_config(settings).to_dict(), config.to_dict()
         changed = sorted(k for k in base if k not in ("lr", "seed") and given.get(k) != base[k])
         require(
             not changed,
             f"Besides lr and seed the config changes {changed}. Start from base_config and "
             "add only the two grids (copy it first: .training() changes a config in place).",
         )
-        trials = len(rates) * len(seeds_given)
-        return f"{trials} trials: lr in {rates} x seeds {seeds_given}."
+        return f"{len(rates) * len(seeds_given)} trials: lr in {rates} x seeds {seeds_given}."
 
     return checked(
         exercise,

@@ -5,7 +5,14 @@ from __future__ import annotations
 import numbers
 from typing import Any
 
-from course_utils.checkers.base import ExerciseError, checked, describe, require
+from course_utils.checkers.base import (
+    ExerciseError,
+    Mistake,
+    checked,
+    describe,
+    reject_known_mistakes,
+    require,
+)
 
 ROLES: dict[str, str] = {
     "steps the environment and records what happens as episodes": "SingleAgentEnvRunner",
@@ -32,11 +39,8 @@ _OLD_STACK = {
 
 
 def _class_names(value: Any) -> list[str] | None:
-    """The names of the class ``value`` is or names, and of its bases; None if neither.
-
-    A subclass counts as its base: ``DQN`` is an ``Algorithm``, ``DQNTorchLearner`` a
-    ``Learner``.
-    """
+    """The names of the class ``value`` is or names, and of its bases (so that ``DQN`` counts as
+    an ``Algorithm``); None if it is neither a class nor a name."""
     if isinstance(value, str):
         return [value.strip()]
     if isinstance(value, type):
@@ -47,12 +51,8 @@ def _class_names(value: Any) -> list[str] | None:
 def check_rllib_roles(answer: Any, *, exercise: str) -> dict[str, str]:
     """Checks which class of RLlib's new API stack the learner gave for each job in ``ROLES``.
 
-    The answer maps every job of ``ROLES`` to a class (the imported class or its name). An
-    old-API-stack class (``Policy``, ``ModelV2``) gets a hint of its own: the course, like
-    RLlib 2.61's default, never uses them.
-
     Args:
-        answer: ``{job: class}`` for every job in ``ROLES``, or None.
+        answer: ``{job: class}`` (the imported class or its name) for every job, or None.
         exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 0.1"``.
 
     Returns:
@@ -99,11 +99,41 @@ def check_rllib_roles(answer: Any, *, exercise: str) -> dict[str, str]:
     return {job: _class_names(result[job])[0] for job in ROLES}
 
 
+CPU_MISTAKES: tuple[Mistake, ...] = (
+    (
+        lambda f: f.ray_running,
+        "Ray is still running in this kernel. Hint: start it with `with "
+        "ray_session(num_cpus=1) as resources:` so it shuts down when the block ends (or call "
+        "ray.shutdown() now).",
+    ),
+    (
+        lambda f: isinstance(f.value, dict),
+        "You gave the whole resources dict ({described}). Hint: the CPU count is one entry of "
+        "it: resources['CPU'].",
+    ),
+    (
+        lambda f: not isinstance(f.value, numbers.Real) or isinstance(f.value, bool),
+        "The CPU count should be a number, got {described}. Hint: resources['CPU'].",
+    ),
+    (
+        lambda f: f.value == 2,
+        "Ray reported 2 CPUs: that is ray_session's default (the course's two-core laptop). "
+        "Hint: ask for one core with ray_session(num_cpus=1).",
+    ),
+    (
+        lambda f: f.value != 1,
+        "A one-core session reports 1.0 CPU, you have {value!r}. Hint: start it with "
+        "ray_session(num_cpus=1) and read resources['CPU'] inside the with block.",
+    ),
+)
+"""Exercise 0.2: what the CPU count read from a one-core Ray session gets wrong."""
+
+
 def check_ray_cpus(answer: Any, *, exercise: str) -> float:
     """Checks the CPU count a learner read from a one-core Ray session, and that Ray stopped.
 
-    The answer is the number of CPUs Ray reported inside ``with ray_session(num_cpus=1) as
-    resources:``, i.e. ``resources["CPU"]`` (1.0). Ray must be shut down again afterwards.
+    The answer is ``resources["CPU"]`` read inside ``with ray_session(num_cpus=1) as
+    resources:`` (1.0); Ray must be shut down again afterwards.
 
     Args:
         answer: The CPU count the learner read, or None.
@@ -115,30 +145,8 @@ def check_ray_cpus(answer: Any, *, exercise: str) -> float:
     import ray
 
     def check(value: Any) -> str:
-        if ray.is_initialized():
-            raise ExerciseError(
-                "Ray is still running in this kernel. Hint: start it with `with "
-                "ray_session(num_cpus=1) as resources:` so it shuts down when the block ends "
-                "(or call ray.shutdown() now)."
-            )
-        if isinstance(value, dict):
-            raise ExerciseError(
-                f"You gave the whole resources dict ({describe(value)}). Hint: the CPU count "
-                "is one entry of it: resources['CPU']."
-            )
-        require(
-            isinstance(value, numbers.Real) and not isinstance(value, bool),
-            f"The CPU count should be a number, got {describe(value)}. Hint: resources['CPU'].",
-        )
-        require(
-            value != 2,
-            "Ray reported 2 CPUs: that is ray_session's default (the course's two-core "
-            "laptop). Hint: ask for one core with ray_session(num_cpus=1).",
-        )
-        require(
-            value == 1,
-            f"A one-core session reports 1.0 CPU, you have {value!r}. Hint: start it with "
-            "ray_session(num_cpus=1) and read resources['CPU'] inside the with block.",
+        reject_known_mistakes(
+            CPU_MISTAKES, value=value, described=describe(value), ray_running=ray.is_initialized()
         )
         return "Ray ran with 1 CPU and has shut down again."
 

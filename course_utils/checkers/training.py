@@ -1,7 +1,7 @@
 """Checkers of notebook 04 (training DQN): the config chain, epsilon, replay ratio, results.
 
 - :func:`check_dqn_config`: Exercise 4.1, the ``DQNConfig()`` chain written from the settings,
-  compared field by field with :func:`course_utils.training.build_config`.
+  compared row by row of :data:`course_utils.training.DQN_CONFIG` with ``build_config``'s.
 - :func:`check_epsilon_schedule`: Exercise 4.2, an RLlib epsilon schedule under constraints.
 - :func:`check_updates_per_training_step`: Exercise 4.3, what ``training_intensity`` implies.
 - :func:`check_result_reader`: Exercise 4.4, reading the env steps and the greedy evaluation
@@ -15,12 +15,13 @@ import itertools
 import math
 import numbers
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.rllib.algorithms.dqn import DQNConfig
+from ray.rllib.algorithms.dqn.dqn import calculate_rr_weights
 from ray.rllib.algorithms.dqn.dqn_learner import QF_LOSS_KEY
 from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
@@ -38,134 +39,86 @@ from ray.rllib.utils.metrics import (
 )
 from ray.rllib.utils.schedules.scheduler import Scheduler
 
-from course_utils.checkers.base import ExerciseError, checked, describe, require
-from course_utils.training import DQNSettings, build_config, module_of_config
+from course_utils.checkers.base import (
+    ExerciseError,
+    checked,
+    describe,
+    difference_line,
+    known_slip,
+    require,
+    run_learner,
+)
+from course_utils.models import module_of_config
+from course_utils.settings import ConfigEntry
+from course_utils.training import DQN_CONFIG, DQNSettings, build_config
 
 # --- Exercise 4.1: the DQNConfig chain -------------------------------------------------------
 
 
-@dataclasses.dataclass(frozen=True)
-class ConfigField:
-    """One attribute of a ``DQNConfig`` that the course's run depends on.
-
-    Attributes:
-        name: How the message names it (RLlib's attribute name).
-        read: Reads the attribute's value from a config, in a form that compares with ``==``.
-        source: The settings it comes from, e.g. ``"settings.lr"``.
-        method: The call of the chain that sets it, e.g. ``".training(lr=...)"``.
-    """
+class Field(NamedTuple):
+    """An attribute of a built ``DQNConfig`` that :func:`config_mismatches` compares."""
 
     name: str
     read: Callable[[AlgorithmConfig], Any]
     source: str
-    method: str
+    fix: str
 
 
-def _attribute(name: str) -> Callable[[AlgorithmConfig], Any]:
-    """Reads the config attribute ``name``."""
-    return lambda config: getattr(config, name)
+def _table_field(entry: ConfigEntry) -> Field:
+    sources = ", ".join(f"settings.{name}" for name in entry.settings)
+    return Field(
+        entry.argument, entry.read, f"from {sources}", f".{entry.method}({entry.argument}=...)"
+    )
 
 
-def _schedule(config: AlgorithmConfig) -> Any:
-    """Epsilon as tuples of floats, so ``[[0, 1.0], ...]`` equals ``[(0, 1.0), ...]``."""
-    value = config.epsilon
-    if isinstance(value, Sequence) and not isinstance(value, str):
-        return [tuple(float(x) for x in point) for point in value]
-    return value
-
-
-def _class_name(value: Any) -> Any:
-    """A class by its name (messages show ``'CourseDQN'``, not its module path)."""
-    return getattr(value, "__name__", value)
-
-
-CONFIG_FIELDS = (
-    ConfigField(
+COMPARED_FIELDS = (
+    Field(
         "algo_class",
-        lambda config: _class_name(config.algo_class),
-        "settings.course_replay (True: CourseDQN, False: DQN)",
+        lambda config: config.algo_class,
+        "from settings.course_replay: True CourseDQN, False DQN",
         "DQNConfig(algo_class=CourseDQN)",
     ),
-    ConfigField("env", _attribute("env"), "ENV_ID", ".environment(ENV_ID)"),
-    ConfigField(
-        "env_config", _attribute("env_config"), "nothing: the default {}", ".environment(...)"
-    ),
-    *(
-        ConfigField(name, _attribute(name), f"settings.{name}", f".env_runners({name}=...)")
-        for name in ("num_env_runners", "num_envs_per_env_runner", "rollout_fragment_length")
-    ),
-    *(
-        ConfigField(name, _attribute(name), f"settings.{name}", f".training({name}=...)")
-        for name in (
-            "lr",
-            "gamma",
-            "n_step",
-            "grad_clip",
-            "training_intensity",
-            "target_network_update_freq",
-            "dueling",
-            "double_q",
-        )
-    ),
-    ConfigField(
-        "train_batch_size_per_learner",
-        _attribute("train_batch_size_per_learner"),
-        "settings.train_batch_size",
-        ".training(train_batch_size_per_learner=...)",
-    ),
-    ConfigField(
-        "num_steps_sampled_before_learning_starts",
-        _attribute("num_steps_sampled_before_learning_starts"),
-        "settings.learning_starts",
-        ".training(num_steps_sampled_before_learning_starts=...)",
-    ),
-    ConfigField(
-        "replay_buffer_config",
-        _attribute("replay_buffer_config"),
-        'settings.replay_capacity (and "type": "PrioritizedEpisodeReplayBuffer" only if '
-        'settings.prioritized_replay, else "EpisodeReplayBuffer")',
-        '.training(replay_buffer_config={"type": ..., "capacity": ...})',
-    ),
-    ConfigField(
-        "epsilon",
-        _schedule,
-        "settings.epsilon_start at step 0, settings.epsilon_end at settings.epsilon_decay_steps",
-        ".training(epsilon=[(0, ...), (..., ...)])",
-    ),
-    ConfigField(
+    *(_table_field(entry) for entry in DQN_CONFIG),
+    Field("env_config", lambda c: c.env_config, "nothing: the default {}", ".environment(...)"),
+    Field(
         "catalog_class",
-        lambda config: _class_name(config.rl_module_spec.catalog_class),
-        "the course's dict model (settings.flatten is False)",
+        lambda config: config.rl_module_spec.catalog_class,
+        "the course's dict model, settings.flatten False",
         ".rl_module(rl_module_spec=RLModuleSpec(catalog_class=DictDQNCatalog), ...)",
     ),
-    ConfigField(
-        "min_sample_timesteps_per_iteration",
-        _attribute("min_sample_timesteps_per_iteration"),
-        "settings.steps_per_iteration",
-        ".reporting(min_sample_timesteps_per_iteration=...)",
-    ),
-    ConfigField("seed", _attribute("seed"), "settings.seed", ".debugging(seed=...)"),
 )
-"""What :func:`check_dqn_config` compares, in the order of the chain; the model is compared
-too, by the network it builds (:func:`_model_mismatch`)."""
+"""What :func:`check_dqn_config` compares: the algorithm class, every row of ``DQN_CONFIG`` and
+the catalog, in the order of the chain; then the network the model config builds."""
 
-_MISSING = object()
-"""Stands for a key a model config does not have."""
+FIELD_NOTES = {
+    "replay_buffer_config": '"type" is "PrioritizedEpisodeReplayBuffer" only if '
+    'settings.prioritized_replay, else "EpisodeReplayBuffer" (RLlib\'s default is the '
+    "prioritized one, so leaving out the type keeps it)",
+}
+"""Advice added to a field's line when it differs."""
 
-MODEL_PREREQUISITES = ("env:", "env_config:", "catalog_class:")
-"""Fields that must match before the two networks are compared (their messages' starts)."""
+MODEL_PREREQUISITES = ("env", "env_config", "catalog_class")
+"""Fields that must match before the two networks are compared."""
 
 MODEL_KEYS_COMPARED_ALONE = ("double_q", "dueling", "epsilon")
-"""Keys RLlib copies from the ``training(...)`` settings into ``config.model_config``; they
-are reported under their own field, not again as model config keys."""
+"""Keys RLlib copies from ``training(...)`` into ``config.model_config``: compared as fields."""
+
+
+def _plain(value: Any) -> Any:
+    """A value as the messages show and compare it: a class by its name, sequences as lists
+    (RLlib takes the schedule ``[[0, 1.0], ...]`` as it takes ``[(0, 1.0), ...]``)."""
+    if isinstance(value, type):
+        return value.__name__
+    if isinstance(value, list | tuple):
+        return [_plain(item) for item in value]
+    return value
 
 
 def _model_config(config: AlgorithmConfig) -> dict[str, Any]:
     """The config's model config as the catalog reads it, sequences as lists."""
-    model = dict(config.model_config)
     return {
-        key: list(value) if isinstance(value, tuple) else value
-        for key, value in model.items()
+        key: _plain(value)
+        for key, value in config.model_config.items()
         if key not in MODEL_KEYS_COMPARED_ALONE
     }
 
@@ -173,9 +126,8 @@ def _model_config(config: AlgorithmConfig) -> dict[str, Any]:
 def _model_mismatch(answer: AlgorithmConfig, expected: AlgorithmConfig) -> str | None:
     """Why the answer's network differs from the course's, or None if they are the same.
 
-    Two model configs that build the same network (e.g. one leaves out an activation whose
-    default is the same) count as the same: the modules are built, without Ray, and
-    compared layer by layer.
+    The modules are built (without Ray) and compared layer by layer, so two model configs that
+    build the same network (one leaves out an activation whose default is the same) match.
     """
     try:
         mine = module_of_config(answer)
@@ -190,15 +142,16 @@ def _model_mismatch(answer: AlgorithmConfig, expected: AlgorithmConfig) -> str |
     # Keys the answer leaves out read as RLlib's defaults, as the catalog reads them.
     defaults = dataclasses.asdict(DefaultModelConfig())
     ours, yours = _model_config(expected), _model_config(answer)
+    known = defaults | ours
     differing = [
         f"model_config[{key!r}]: yours {value!r}, expected "
         + (repr(ours[key]) if key in ours else "no such key")
         for key, value in yours.items()
-        if value != (defaults | ours).get(key, _MISSING)
+        if key not in known or value != known[key]
     ] or [
         f"model_config[{key!r}]: not set in yours, expected {value!r}"
         for key, value in ours.items()
-        if key not in yours and value != defaults.get(key, _MISSING)
+        if key not in yours and (key not in defaults or value != defaults[key])
     ]
     listed = "; ".join(differing) or "the model configs match, but the networks do not"
     return (
@@ -213,24 +166,24 @@ def _model_mismatch(answer: AlgorithmConfig, expected: AlgorithmConfig) -> str |
 def config_mismatches(answer: AlgorithmConfig, settings: DQNSettings) -> list[str]:
     """One line per field where ``answer`` differs from ``build_config(settings)``.
 
-    Each line names the field, both values, where the value comes from in ``settings`` and
-    which call of the chain sets it. Empty: the two configs train the same run.
+    Each line names the field, both values, the settings it comes from and the call of the
+    chain that sets it. Empty: the two configs train the same run.
     """
     expected = build_config(settings)
-    lines = []
-    for field in CONFIG_FIELDS:
+    lines, differing = [], set()
+    for field in COMPARED_FIELDS:
         try:
-            yours = field.read(answer)
+            yours = _plain(field.read(answer))
         except Exception as error:  # a half-built config can fail to report a field
             yours = f"(unreadable: {type(error).__name__}: {error})"
-        ours = field.read(expected)
+        ours = _plain(field.read(expected))
         if yours != ours:
-            lines.append(
-                f"{field.name}: yours {yours!r}, expected {ours!r} (from {field.source}); "
-                f"set it with {field.method}"
-            )
-    # The network is only comparable once it reads the same env through the same catalog.
-    if not any(line.startswith(MODEL_PREREQUISITES) for line in lines):
+            line = difference_line(field.name, yours, ours, source=field.source, fix=field.fix)
+            note = FIELD_NOTES.get(field.name)
+            lines.append(f"{line}. {note}" if note else line)
+            differing.add(field.name)
+    # The networks are only comparable once they read the same env through the same catalog.
+    if differing.isdisjoint(MODEL_PREREQUISITES):
         problem = _model_mismatch(answer, expected)
         if problem is not None:
             lines.append(problem)
@@ -239,10 +192,6 @@ def config_mismatches(answer: AlgorithmConfig, settings: DQNSettings) -> list[st
 
 def check_dqn_config(answer: Any, *, exercise: str, settings: DQNSettings) -> AlgorithmConfig:
     """Exercise 4.1: the ``DQNConfig()`` chain for ``settings``, as ``build_config`` writes it.
-
-    Compares the attributes in :data:`CONFIG_FIELDS` and the network the config builds
-    (without Ray) with :func:`course_utils.training.build_config`'s config, and names every
-    field that differs, with both values and the call that sets it.
 
     Args:
         answer: The learner's config, or None.
@@ -275,8 +224,8 @@ def check_dqn_config(answer: Any, *, exercise: str, settings: DQNSettings) -> Al
             f"{len(lines)} field(s) differ from build_config(settings):\n- " + "\n- ".join(lines),
         )
         return (
-            f"all {len(CONFIG_FIELDS)} fields and the network match build_config(settings): "
-            f"{_class_name(config.algo_class)} on {config.env}, with the dict encoder."
+            f"all {len(COMPARED_FIELDS)} fields and the network match build_config(settings): "
+            f"{config.algo_class.__name__} on {config.env}, with the dict encoder."
         )
 
     return checked(exercise, answer, check, lambda: build_config(settings))
@@ -307,8 +256,7 @@ def epsilon_values(schedule: Any, timesteps: Any) -> np.ndarray:
 
 def reference_epsilon_schedule(settings: DQNSettings) -> list[tuple[int, float]]:
     """A schedule meeting Exercise 4.2's constraints: 1.0 down to 0.05, then kept there."""
-    decay_end = max(1, int(DECAY_FRACTION * settings.max_env_steps))
-    return [(0, 1.0), (decay_end, EPSILON_TARGET)]
+    return [(0, 1.0), (max(1, int(DECAY_FRACTION * settings.max_env_steps)), EPSILON_TARGET)]
 
 
 def check_epsilon_schedule(
@@ -319,8 +267,8 @@ def check_epsilon_schedule(
     The schedule is a list of ``(env_step, epsilon)`` pairs (RLlib interpolates linearly and
     keeps the last value). It must start fully random (1.0 at step 0), never increase, be
     down to at most :data:`EPSILON_TARGET` by ``DECAY_FRACTION * settings.max_env_steps``, and
-    never go below :data:`EPSILON_FLOOR`. The values are computed by RLlib's own
-    ``Scheduler``, so a schedule RLlib would reject is rejected here too.
+    never go below :data:`EPSILON_FLOOR`. RLlib's own ``Scheduler`` computes the values, so a
+    schedule RLlib would reject is rejected here too.
 
     Args:
         answer: The learner's schedule, or None.
@@ -330,7 +278,7 @@ def check_epsilon_schedule(
     Returns:
         The answer if right, else :func:`reference_epsilon_schedule`.
     """
-    deadline = max(1, int(DECAY_FRACTION * settings.max_env_steps))
+    deadline = reference_epsilon_schedule(settings)[1][0]
 
     def check(schedule: Any) -> str:
         require(
@@ -357,17 +305,14 @@ def check_epsilon_schedule(
             all(b > a for a, b in itertools.pairwise(steps)),
             f"The env steps {steps} must increase from point to point.",
         )
-        try:
-            probe = np.unique(
-                np.concatenate(
-                    [np.linspace(0, 2 * settings.max_env_steps, 201).round(), steps, [deadline]]
-                )
-            )
-            values = epsilon_values(list(schedule), probe)
-        except (ValueError, TypeError, AssertionError) as error:
-            raise ExerciseError(
-                f"RLlib cannot use this schedule ({type(error).__name__}: {error})."
-            ) from error
+        probe = np.linspace(0, 2 * settings.max_env_steps, 201).round()
+        probe = np.unique(np.concatenate([probe, steps, [deadline]]))
+        values = run_learner(
+            epsilon_values,
+            list(schedule),
+            probe,
+            failure="RLlib cannot use this schedule ({error}).",
+        )
         require(
             math.isclose(values[0], 1.0),
             f"Epsilon starts at {values[0]:g}; before the network knows anything the agent "
@@ -385,10 +330,9 @@ def check_epsilon_schedule(
             f"epsilon is still {at_deadline:.3f}, above {EPSILON_TARGET}. Hint: reach "
             f"{EPSILON_TARGET} earlier, e.g. at int(0.25 * settings.max_env_steps).",
         )
-        lowest = float(values.min())
         require(
-            lowest >= EPSILON_FLOOR - 1e-9,
-            f"Epsilon falls to {lowest:g}, below the floor {EPSILON_FLOOR}: with no "
+            values.min() >= EPSILON_FLOOR - 1e-9,
+            f"Epsilon falls to {values.min():g}, below the floor {EPSILON_FLOOR}: with no "
             "exploration at all, the agent stops seeing the states that would correct its "
             f"mistakes. Hint: end at a value between {EPSILON_FLOOR} and {EPSILON_TARGET}.",
         )
@@ -403,30 +347,27 @@ def check_epsilon_schedule(
 # --- Exercise 4.3: updates per training step -------------------------------------------------
 
 
-def updates_per_training_step(settings: DQNSettings) -> int:
-    """Learner updates DQN runs after each sampling round, as RLlib 2.61 computes them.
+def sampled_per_training_step(settings: DQNSettings) -> int:
+    """Env steps one sampling round collects: every remote env runner's envs, else the local
+    one's (RLlib's ``synchronous_parallel_sample`` samples locally only without remote ones)."""
+    runners = max(settings.num_env_runners, 1)
+    return runners * settings.num_envs_per_env_runner * settings.rollout_fragment_length
 
-    Uses RLlib's own ``calculate_rr_weights`` on the config built from ``settings``.
+
+def updates_per_training_step(settings: DQNSettings) -> int:
+    """Learner updates DQN runs after each sampling round, by RLlib's ``calculate_rr_weights``.
 
     Raises:
         ValueError: If the settings make RLlib sample several rounds per update instead
             (``training_intensity`` below the native ratio), which the exercise excludes.
     """
-    from ray.rllib.algorithms.dqn.dqn import calculate_rr_weights
-
     store_weight, train_weight = calculate_rr_weights(build_config(settings))
     if store_weight != 1:
         raise ValueError(
             f"With these settings RLlib samples {store_weight} rounds per update; the exercise "
-            "assumes training_intensity of at least train_batch_size / sampled_per_round."
+            "assumes training_intensity of at least minibatch_size / sampled_per_training_step."
         )
     return int(train_weight)
-
-
-def sampled_per_round(settings: DQNSettings) -> int:
-    """Env steps one sampling round adds to the replay buffer (all envs of all runners)."""
-    runners = max(settings.num_env_runners, 1)
-    return settings.rollout_fragment_length * settings.num_envs_per_env_runner * runners
 
 
 def check_updates_per_training_step(answer: Any, *, exercise: str, settings: DQNSettings) -> int:
@@ -441,48 +382,46 @@ def check_updates_per_training_step(answer: Any, *, exercise: str, settings: DQN
         The answer if right, else the count RLlib computes.
     """
     expected = updates_per_training_step(settings)
-    per_round = sampled_per_round(settings)
-    intensity = settings.training_intensity
-    batch = settings.train_batch_size
+    per_round = sampled_per_training_step(settings)
+    intensity, batch = settings.training_intensity, settings.minibatch_size
+    slips = [
+        (
+            intensity,
+            "is training_intensity itself: a ratio of transitions (trained on per transition "
+            "sampled), not a number of updates. Each update trains on minibatch_size "
+            "transitions.",
+        ),
+        (
+            round(intensity * settings.rollout_fragment_length / batch),
+            "counts one env's fragment only: in one round every one of the "
+            f"num_envs_per_env_runner={settings.num_envs_per_env_runner} envs steps "
+            "rollout_fragment_length times.",
+        ),
+        (
+            round(batch / per_round),
+            "is minibatch_size / sampled-per-round, RLlib's 'native ratio' (the replay of one "
+            "update per round). training_intensity asks for more: updates = "
+            "training_intensity / native ratio.",
+        ),
+    ]
 
     def check(count: Any) -> str:
         require(
             isinstance(count, numbers.Real) and not isinstance(count, bool),
             f"Expected a number of updates, got {describe(count)}.",
         )
-        require(
-            not (count == intensity and intensity != expected),
-            f"{count:g} is training_intensity itself: a ratio of transitions (trained on per "
-            "transition sampled), not a number of updates. Each update trains on "
-            "train_batch_size transitions.",
+        hint = known_slip(count, expected, slips) or (
+            "is not what RLlib computes. Hint: one round samples rollout_fragment_length x "
+            "num_envs_per_env_runner transitions (one runner, the local one); the learner must "
+            "replay training_intensity times as many, minibatch_size per update."
         )
-        per_fragment = round(intensity * settings.rollout_fragment_length / batch)
-        require(
-            not (count == per_fragment and per_fragment != expected),
-            f"{count:g} counts one env's fragment only: in one round every one of the "
-            f"num_envs_per_env_runner={settings.num_envs_per_env_runner} envs steps "
-            "rollout_fragment_length times.",
-        )
-        require(
-            not (count == round(batch / per_round) and round(batch / per_round) != expected),
-            f"{count:g} is train_batch_size / sampled-per-round, RLlib's 'native ratio' (the "
-            "replay of one update per round). training_intensity asks for more: updates = "
-            "training_intensity / native ratio.",
-        )
-        require(
-            math.isclose(float(count), expected),
-            f"{count:g} is not what RLlib computes. Hint: one round samples "
-            "rollout_fragment_length x num_envs_per_env_runner transitions (one runner, the "
-            "local one); the learner must replay training_intensity times as many, "
-            "train_batch_size per update.",
-        )
+        require(math.isclose(count, expected), f"{count:g} {hint}")
         return (
             f"{expected} updates of {batch} transitions after every {per_round} sampled: "
             f"{expected * batch // per_round} trained per transition sampled."
         )
 
-    result = checked(exercise, answer, check, lambda: expected)
-    return int(result)
+    return int(checked(exercise, answer, check, lambda: expected))
 
 
 # --- Exercise 4.4: reading a result dict -------------------------------------------------------
@@ -535,6 +474,77 @@ matter here (values as RLlib 2.61 reported them, rounded): the 4th iteration of 
 ``.evaluation(evaluation_interval=2, ...)``, which evaluated in it, and the 2nd of a run
 without evaluation, whose result has no ``EVALUATION_RESULTS`` at all."""
 
+NO_EVALUATION = (
+    "On a result without evaluation it raised {error}. An iteration that does not evaluate (or "
+    "a config without .evaluation(...)) has no result[EVALUATION_RESULTS]: return math.nan as "
+    "the greedy return then, e.g. with .get(EVALUATION_RESULTS, {})."
+)
+
+
+def _check_reading(pair: Any, result: Mapping[str, Any]) -> None:
+    """Raises an :class:`ExerciseError` naming the slip if ``pair`` is not ``result``'s reading."""
+    require(
+        isinstance(pair, tuple | list) and len(pair) == 2,
+        f"It returned {describe(pair)}; expected a pair (env_steps, greedy_return).",
+    )
+    steps, greedy = pair
+    require(
+        isinstance(steps, numbers.Real) and isinstance(greedy, numbers.Real),
+        f"It returned ({steps!r}, {greedy!r}); both should be numbers (the greedy return NaN "
+        "when there is no evaluation).",
+    )
+    want_steps, want_greedy = reference_result_reader(result)
+    require(
+        not (math.isclose(steps, want_greedy) and math.isclose(greedy, want_steps)),
+        "The pair is the wrong way round: (env_steps, greedy_return).",
+    )
+    runners = result[ENV_RUNNER_RESULTS]
+    evaluation = result.get(EVALUATION_RESULTS, {}).get(ENV_RUNNER_RESULTS, {})
+    evaluation_steps = [
+        evaluation.get(NUM_ENV_STEPS_SAMPLED),
+        evaluation.get(NUM_ENV_STEPS_SAMPLED_LIFETIME),
+    ]
+    step_slips = [
+        (
+            runners[NUM_ENV_STEPS_SAMPLED],
+            "is this iteration's count (NUM_ENV_STEPS_SAMPLED); the run's total so far is "
+            f"NUM_ENV_STEPS_SAMPLED_LIFETIME ({want_steps}).",
+        ),
+        *(
+            (
+                count,
+                "counts the evaluation's env steps; training's are "
+                "result[ENV_RUNNER_RESULTS][NUM_ENV_STEPS_SAMPLED_LIFETIME].",
+            )
+            for count in evaluation_steps
+            if count is not None
+        ),
+    ]
+    hint = known_slip(steps, want_steps, step_slips) or (
+        f"is not the run's total {want_steps}: "
+        "result[ENV_RUNNER_RESULTS][NUM_ENV_STEPS_SAMPLED_LIFETIME]."
+    )
+    require(steps == want_steps, f"env_steps {steps!r} {hint}")
+    if math.isnan(want_greedy):
+        require(
+            math.isnan(greedy),
+            f"For a result without evaluation it returned {greedy!r} as the greedy return; "
+            "there is none to read: return math.nan (train() and the history use NaN for 'not "
+            "evaluated').",
+        )
+        return
+    training_return = (
+        runners[EPISODE_RETURN_MEAN],
+        "is the training episodes' mean return, played with epsilon-greedy exploration "
+        "(result[ENV_RUNNER_RESULTS]); the greedy one is under "
+        "result[EVALUATION_RESULTS][ENV_RUNNER_RESULTS].",
+    )
+    hint = known_slip(greedy, want_greedy, [training_return]) or (
+        f"is not the greedy return {want_greedy:.3f}: "
+        "result[EVALUATION_RESULTS][ENV_RUNNER_RESULTS][EPISODE_RETURN_MEAN]."
+    )
+    require(math.isclose(greedy, want_greedy), f"{greedy!r} {hint}")
+
 
 def check_result_reader(
     answer: Any, *, exercise: str, results: Sequence[Mapping[str, Any]] = ()
@@ -554,84 +564,19 @@ def check_result_reader(
     Returns:
         The answer if right, else :func:`reference_result_reader`.
     """
-    cases = [*results, *CAPTURED_RESULTS]
 
     def check(function: Any) -> str:
         require(
             callable(function),
             f"Expected a function result -> (env_steps, greedy_return), got {describe(function)}.",
         )
-        for result in cases:
-            has_evaluation = EVALUATION_RESULTS in result
-            try:
-                answer_pair = function(result)
-            except KeyError as error:
-                if not has_evaluation:
-                    raise ExerciseError(
-                        f"On a result without evaluation it raised KeyError {error}. An "
-                        "iteration that does not evaluate (or a config without "
-                        ".evaluation(...)) has no result[EVALUATION_RESULTS]: return math.nan "
-                        "as the greedy return then, e.g. with .get(EVALUATION_RESULTS, {})."
-                    ) from error
-                raise ExerciseError(f"It raised KeyError {error}; check the keys.") from error
-            except Exception as error:  # the learner's function: report whatever it raises
-                raise ExerciseError(
-                    f"Calling it on a result raised {type(error).__name__}: {error}"
-                ) from error
-            require(
-                isinstance(answer_pair, tuple | list) and len(answer_pair) == 2,
-                f"It returned {describe(answer_pair)}; expected a pair (env_steps, greedy_return).",
+        for result in [*results, *CAPTURED_RESULTS]:
+            failure = (
+                "Calling it on a result raised {error}."
+                if EVALUATION_RESULTS in result
+                else NO_EVALUATION
             )
-            steps, greedy = answer_pair
-            want_steps, want_greedy = reference_result_reader(result)
-            runners = result[ENV_RUNNER_RESULTS]
-            evaluation = result.get(EVALUATION_RESULTS, {}).get(ENV_RUNNER_RESULTS, {})
-            require(
-                isinstance(steps, numbers.Real) and isinstance(greedy, numbers.Real),
-                f"It returned ({steps!r}, {greedy!r}); both should be numbers (the greedy "
-                "return NaN when there is no evaluation).",
-            )
-            if math.isclose(steps, want_greedy) and math.isclose(greedy, want_steps):
-                raise ExerciseError("The pair is the wrong way round: (env_steps, greedy_return).")
-            if steps != want_steps:
-                if steps == runners[NUM_ENV_STEPS_SAMPLED] != want_steps:
-                    raise ExerciseError(
-                        f"env_steps {steps:g} is this iteration's count (NUM_ENV_STEPS_SAMPLED); "
-                        f"the run's total so far is NUM_ENV_STEPS_SAMPLED_LIFETIME ({want_steps})."
-                    )
-                if evaluation and steps in (
-                    evaluation[NUM_ENV_STEPS_SAMPLED],
-                    evaluation[NUM_ENV_STEPS_SAMPLED_LIFETIME],
-                ):
-                    raise ExerciseError(
-                        f"env_steps {steps:g} counts the evaluation's env steps; training's are "
-                        "result[ENV_RUNNER_RESULTS][NUM_ENV_STEPS_SAMPLED_LIFETIME]."
-                    )
-                raise ExerciseError(
-                    f"env_steps is {steps!r}, expected {want_steps}: "
-                    "result[ENV_RUNNER_RESULTS][NUM_ENV_STEPS_SAMPLED_LIFETIME]."
-                )
-            if math.isnan(want_greedy):
-                require(
-                    math.isnan(greedy),
-                    f"For a result without evaluation it returned {greedy!r} as the greedy "
-                    "return; there is none to read: return math.nan (train() and the "
-                    "history use NaN for 'not evaluated').",
-                )
-                continue
-            if math.isclose(greedy, runners[EPISODE_RETURN_MEAN]) and not math.isclose(
-                greedy, want_greedy
-            ):
-                raise ExerciseError(
-                    f"{greedy:.1f} is the training episodes' mean return, played with "
-                    "epsilon-greedy exploration (result[ENV_RUNNER_RESULTS]); the greedy one is "
-                    "under result[EVALUATION_RESULTS][ENV_RUNNER_RESULTS]."
-                )
-            require(
-                math.isclose(greedy, want_greedy),
-                f"The greedy return is {greedy!r}, expected {want_greedy:.3f}: "
-                "result[EVALUATION_RESULTS][ENV_RUNNER_RESULTS][EPISODE_RETURN_MEAN].",
-            )
+            _check_reading(run_learner(function, result, failure=failure), result)
         source = "your loop's results and two captured ones" if results else "two captured results"
         return (
             f"on {source}: the lifetime env steps, and the evaluation's greedy return or NaN "

@@ -1,0 +1,292 @@
+"""The course's training loop for any algorithm: notebooks 04 and 08, ``course_utils train``.
+
+:func:`train_loop` takes an algorithm that is already built (DQN from
+:func:`course_utils.training.train`, PPO from :func:`course_utils.ppo.train_ppo`, one restored
+from a checkpoint) and the :class:`~course_utils.settings.RunSettings` part of its settings,
+and calls ``algo.train()`` until a greedy evaluation reaches the target or the budget runs
+out: a progress bar, one row of history per iteration, greedy evaluation, checkpoints, and
+Ctrl-C or SIGTERM ending the run cleanly after the current iteration. It never builds an
+algorithm.
+
+Example:
+    >>> from course_utils.ray_session import ray_session
+    >>> from course_utils.training import build_algo, default_settings
+    >>> settings = default_settings()
+    >>> with ray_session():  # doctest: +SKIP
+    ...     result = train_loop(build_algo(settings), settings, out_dir="runs/demo")
+    >>> result.best_eval_return  # doctest: +SKIP
+    500.0
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from types import FrameType
+
+import pandas as pd
+import torch
+from ray.rllib.algorithms.algorithm import Algorithm
+from ray.rllib.algorithms.dqn.dqn_learner import QF_LOSS_KEY
+from ray.rllib.core import DEFAULT_MODULE_ID
+from ray.rllib.core.learner.learner import POLICY_LOSS_KEY
+from ray.rllib.utils.metrics import (
+    ENV_RUNNER_RESULTS,
+    EPISODE_RETURN_MEAN,
+    LEARNER_RESULTS,
+    NUM_ENV_STEPS_SAMPLED_LIFETIME,
+)
+from tqdm.auto import tqdm
+
+from course_utils.evaluation import evaluate_module
+from course_utils.settings import RunSettings
+
+HISTORY_FILE = "history.csv"
+"""The run's history in ``out_dir``, written with every checkpoint."""
+
+SETTINGS_FILE = "settings.json"
+"""The run's settings in ``out_dir`` (a flat dict of fields), written when training starts
+(``training.resume`` reads them)."""
+
+EVAL_SEED_OFFSET = 10_000
+"""Greedy evaluations reset with ``settings.seed + EVAL_SEED_OFFSET``: other starts than the
+training episodes', the same ones at every evaluation of a run."""
+
+
+@dataclasses.dataclass
+class TrainingResult:
+    """What :func:`train_loop` leaves behind.
+
+    Attributes:
+        history: One row per iteration: ``iteration``, ``env_steps``, ``time_s``,
+            ``episode_return_mean`` (training episodes, exploration on), ``eval_return_mean``
+            (greedy; NaN where not evaluated), ``loss`` (DQN: the TD loss; PPO: the policy loss).
+        checkpoint: Path of the last checkpoint, or None if none was written.
+        solved: Whether a greedy evaluation reached ``settings.target()``.
+        interrupted: Whether Ctrl-C or SIGTERM ended the run (history and checkpoint are
+            still good).
+        algo: The trained RLlib ``Algorithm``; call ``algo.stop()`` when done with it.
+        settings: The settings the run trained with.
+    """
+
+    history: pd.DataFrame
+    checkpoint: Path | None
+    solved: bool
+    interrupted: bool
+    algo: Algorithm
+    settings: RunSettings
+
+    @property
+    def best_eval_return(self) -> float:
+        """Best greedy evaluation mean return of the run (NaN if never evaluated)."""
+        values = self.history.get("eval_return_mean", pd.Series(dtype=float)).dropna()
+        return float(values.max()) if len(values) else math.nan
+
+    @property
+    def env_steps(self) -> int:
+        """Env steps sampled in total."""
+        return int(self.history["env_steps"].iloc[-1]) if len(self.history) else 0
+
+
+def iteration_row(result: dict, iteration: int) -> dict[str, float]:
+    """Picks the course's metrics out of one ``algo.train()`` result dict.
+
+    ``time_s`` and ``eval_return_mean`` are left NaN for the loop to fill in, since the
+    iteration's time includes its evaluation.
+    """
+    runners = result.get(ENV_RUNNER_RESULTS, {})
+    learner = result.get(LEARNER_RESULTS, {}).get(DEFAULT_MODULE_ID, {})
+    return {
+        "iteration": iteration,
+        "env_steps": int(runners.get(NUM_ENV_STEPS_SAMPLED_LIFETIME, 0)),
+        "time_s": math.nan,
+        "episode_return_mean": float(runners.get(EPISODE_RETURN_MEAN, math.nan)),
+        "eval_return_mean": math.nan,
+        # DQN reports its TD loss; PPO its clipped surrogate (policy) loss.
+        "loss": float(learner.get(QF_LOSS_KEY, learner.get(POLICY_LOSS_KEY, math.nan))),
+    }
+
+
+HISTORY_COLUMNS = list(iteration_row({}, 0))
+"""The history's columns, in order."""
+
+
+class StopRequest:
+    """Set by :func:`stop_on_signals` when Ctrl-C or SIGTERM asks training to stop."""
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+
+    @property
+    def requested(self) -> bool:
+        """Whether a stop was asked for."""
+        return self.signal_name is not None
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[StopRequest]:
+    """Turns SIGINT (Ctrl-C, Jupyter's interrupt button) and SIGTERM into a stop request.
+
+    Python's default SIGINT handler raises ``KeyboardInterrupt`` wherever the main thread is,
+    which may be deep in RLlib or a library that catches it (a run that kept going after
+    Ctrl-C was seen), or halfway through a learner update. Here the first signal only sets
+    the request, which :func:`train_loop` checks after every iteration; a second one raises
+    ``KeyboardInterrupt`` at once, for a run that does not come back. The previous handlers
+    are restored on exit. Outside the main thread (where Python cannot set handlers, e.g. in
+    a Tune trial) nothing is installed.
+    """
+    request = StopRequest()
+    if threading.current_thread() is not threading.main_thread():
+        yield request
+        return
+    watched = (signal.SIGINT, signal.SIGTERM)
+    previous = {signum: signal.getsignal(signum) for signum in watched}
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        if request.requested:
+            raise KeyboardInterrupt
+        request.signal_name = signal.Signals(signum).name
+
+    for signum in watched:
+        signal.signal(signum, handler)
+    try:
+        yield request
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
+
+
+def algorithm_name(settings: RunSettings) -> str:
+    """``"DQN"`` for ``DQNSettings``, ``"PPO"`` for ``PPOSettings``: the class name's stem."""
+    return type(settings).__name__.removesuffix("Settings")
+
+
+def summary_line(result: TrainingResult) -> str:
+    """One line on how a run ended, e.g. ``DQN solved: ... env steps, ... s, greedy mean ...``."""
+    ending = "interrupted" if result.interrupted else "solved" if result.solved else "stopped"
+    seconds = result.history["time_s"].iloc[-1] if len(result.history) else 0.0
+    return (
+        f"{algorithm_name(result.settings)} {ending} after {result.env_steps:,} env steps and "
+        f"{seconds:.0f} s; "
+        f"best greedy mean return {result.best_eval_return:.1f}"
+    )
+
+
+def train_loop(
+    algo: Algorithm,
+    settings: RunSettings,
+    *,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+    on_iteration: Callable[[pd.DataFrame], None] | None = None,
+    history: pd.DataFrame | None = None,
+) -> TrainingResult:
+    """Trains ``algo`` until a greedy evaluation reaches the target or the budget runs out.
+
+    Needs a running Ray (see :func:`course_utils.ray_session.ray_session`). The loop reads
+    only the :class:`~course_utils.settings.RunSettings` fields of ``settings``. Greedy
+    evaluation is :func:`~course_utils.evaluation.evaluate_module`, whose policy is the argmax
+    of DQN's Q-values or of PPO's ``action_dist_inputs``; the target is ``settings.target()``
+    (the env's ``reward_threshold`` unless ``target_return`` is set).
+
+    Args:
+        algo: The algorithm to train or continue training (e.g. restored from a
+            checkpoint). Its env-step counter carries on.
+        settings: The settings ``algo`` was built from.
+        out_dir: Where the run is kept: ``settings.json`` at the start, ``checkpoint/`` and
+            ``history.csv`` every ``checkpoint_every_iterations`` and at the end. None: no
+            files.
+        progress: Show a tqdm progress bar over env steps (Jupyter or terminal).
+        on_iteration: Called with the history so far after every iteration, e.g. to redraw
+            a live learning curve.
+        history: The history of the run being continued (see ``training.resume``); its
+            iterations and times carry on.
+
+    Returns:
+        A :class:`TrainingResult`. Ctrl-C or SIGTERM stops the loop after the current
+        iteration (a second Ctrl-C at once): the history so far is kept and a checkpoint of
+        the current state is written (if ``out_dir`` is set).
+    """
+    torch.set_num_threads(settings.torch_threads)
+    target = settings.target()
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / SETTINGS_FILE).write_text(json.dumps(dataclasses.asdict(settings), indent=2))
+    rows: list[dict[str, float]] = [] if history is None else history.to_dict("records")
+    solved = interrupted = False
+    checkpoint: Path | None = None
+    # History length at the last checkpoint, so no state is saved twice (a new run: none yet).
+    checkpointed_rows = len(rows) if history is not None else -1
+    start = time.perf_counter() - (rows[-1]["time_s"] if rows else 0.0)
+    every = settings.eval_every_env_steps
+    bar = tqdm(
+        total=settings.max_env_steps,
+        unit="step",
+        disable=not progress,
+        desc=algorithm_name(settings),
+    )
+
+    def save() -> Path:
+        """Writes the history and a checkpoint together, so a resume finds them in step."""
+        pd.DataFrame(rows, columns=HISTORY_COLUMNS).to_csv(out / HISTORY_FILE, index=False)
+        return Path(algo.save_to_path(out / "checkpoint"))
+
+    try:
+        with stop_on_signals() as stop:
+            iteration = int(rows[-1]["iteration"]) if rows else 0
+            next_evaluation = (int(rows[-1]["env_steps"]) // every + 1) * every if rows else every
+            while not rows or rows[-1]["env_steps"] < settings.max_env_steps:
+                iteration += 1
+                row = iteration_row(algo.train(), iteration)
+                is_last = row["env_steps"] >= settings.max_env_steps
+                if row["env_steps"] >= next_evaluation or is_last:
+                    next_evaluation = (row["env_steps"] // every + 1) * every
+                    evaluation = evaluate_module(
+                        algo.get_module(),
+                        episodes=settings.eval_episodes,
+                        seed=settings.seed + EVAL_SEED_OFFSET,
+                        env_id=settings.env_id,
+                    )
+                    row["eval_return_mean"] = evaluation.mean_return
+                    solved = evaluation.mean_return >= target
+                row["time_s"] = round(time.perf_counter() - start, 3)
+                rows.append(row)
+                bar.update(row["env_steps"] - bar.n)
+                bar.set_postfix(
+                    train_return=f"{row['episode_return_mean']:.0f}",
+                    eval_return=f"{row['eval_return_mean']:.0f}",
+                )
+                if on_iteration is not None:
+                    on_iteration(pd.DataFrame(rows))
+                if out is not None and iteration % settings.checkpoint_every_iterations == 0:
+                    checkpoint = save()
+                    checkpointed_rows = len(rows)
+                if solved or stop.requested:
+                    interrupted = stop.requested
+                    break
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    if out is not None and checkpointed_rows != len(rows):
+        checkpoint = save()
+    result = TrainingResult(
+        history=pd.DataFrame(rows, columns=HISTORY_COLUMNS),
+        checkpoint=checkpoint,
+        solved=solved,
+        interrupted=interrupted,
+        algo=algo,
+        settings=settings,
+    )
+    if progress:
+        # One plain line that stays readable where the live bar does not (a stored notebook).
+        print(summary_line(result))
+    return result

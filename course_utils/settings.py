@@ -1,0 +1,426 @@
+"""What every training run shares: its settings, fast mode, their options, the config table.
+
+Algorithm-agnostic: :mod:`course_utils.training` (DQN, notebook 04) and :mod:`course_utils.ppo`
+(PPO, notebook 08) build their settings on it, :mod:`course_utils.run`'s loop reads it, and the
+command line (``python -m course_utils train|tune``) and ``benchmarks/time_to_solve.py`` turn
+settings into options with it. Reads top to bottom:
+
+- :func:`fast_mode`: ``COURSE_FAST=1`` shrinks every budget to seconds (tests, CI);
+- :class:`RunSettings`: the fields the loop reads (env, seed, budget, evaluation,
+  checkpoints), which ``DQNSettings`` and ``PPOSettings`` subclass, with their checks;
+- :func:`make_settings`: an algorithm's settings with the fast budget when asked for;
+- :func:`setting_docs`, :func:`settings_table`: each field's docstring, for notebooks;
+- :func:`add_settings_arguments`, :func:`settings_from_args`: one option per field;
+- :class:`ConfigEntry`, :func:`apply_config`: an algorithm's table from its settings to
+  RLlib's ``AlgorithmConfig`` methods, which the config builder, the sweep and the checkers
+  all read.
+
+It imports neither Ray nor torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import itertools
+import math
+import os
+import textwrap
+from collections.abc import Callable, Collection, Mapping, Sequence
+from typing import Any, TypeVar, get_type_hints
+
+import pandas as pd
+
+from course_utils.envs import ENV_ID, reward_threshold
+
+FAST_ENV_VAR = "COURSE_FAST"
+"""Set to ``1`` (``make test`` and CI do) to shrink every training budget to seconds."""
+
+
+def fast_mode() -> bool:
+    """Whether ``COURSE_FAST=1`` asks for tiny budgets (tests, CI), not the learner's full run."""
+    return os.environ.get(FAST_ENV_VAR, "0").strip().lower() in {"1", "true", "yes"}
+
+
+# --- The settings every run has ----------------------------------------------------------
+
+
+def check_positive(settings: Any, names: Sequence[str]) -> None:
+    """Raises ValueError naming the first of the fields ``names`` that is not > 0."""
+    for name in names:
+        value = getattr(settings, name)
+        if not value > 0:
+            raise ValueError(f"{type(settings).__name__}.{name} must be > 0, got {value!r}.")
+
+
+def check_non_negative(settings: Any, names: Sequence[str]) -> None:
+    """Raises ValueError naming the first of the fields ``names`` that is below 0."""
+    for name in names:
+        value = getattr(settings, name)
+        if value < 0:
+            raise ValueError(f"{type(settings).__name__}.{name} must be >= 0, got {value!r}.")
+
+
+def check_fraction(settings: Any, names: Sequence[str]) -> None:
+    """Raises ValueError naming the first of the fields ``names`` outside (0, 1]."""
+    for name in names:
+        value = getattr(settings, name)
+        if not 0 < value <= 1:
+            raise ValueError(f"{type(settings).__name__}.{name} must be in (0, 1], got {value!r}.")
+
+
+@dataclasses.dataclass
+class RunSettings:
+    """What the course's training loop reads: env, seed, budget, evaluation, checkpoints.
+
+    :class:`~course_utils.training.DQNSettings` and :class:`~course_utils.ppo.PPOSettings`
+    subclass it and add their algorithm's own fields, so :func:`course_utils.run.train_loop`
+    runs either algorithm with these fields alone. Subclasses that check their own fields
+    call ``super().__post_init__()``.
+    """
+
+    # --- Environment and seed --------------------------------------------------------------
+    env_id: str = ENV_ID
+    """The Gymnasium id trained on and evaluated on: the dict CartPole, notebook 07's
+    ``CartPoleWithCamera-v1``, or a learner's own dict env registered with Gymnasium."""
+    seed: int = 0
+    """Seed for the env runners, the networks and the evaluation episodes."""
+    torch_threads: int = 1
+    """PyTorch threads: for nets this small, thread hand-off costs more than it saves."""
+
+    # --- Budget, evaluation, checkpoints ---------------------------------------------------
+    max_env_steps: int = 60_000
+    """Stop after this many env steps even if the target is not reached."""
+    eval_every_env_steps: int = 1_000
+    """Greedy evaluation each time training passes another multiple of this many env steps
+    (and after the last iteration); its time counts toward the run's wall time. Every
+    1,000 steps: a solved policy is noticed soon after it appears (PPO's 2,000-step
+    iterations are evaluated after each one)."""
+    eval_episodes: int = 20
+    """Greedy episodes per evaluation; their mean return is the success measure."""
+    target_return: float | None = None
+    """Early stop once a greedy evaluation's mean return reaches this. None: the env's own
+    bar, its Gymnasium spec's ``reward_threshold`` (the dict CartPole's is CartPole-v1's)."""
+    checkpoint_every_iterations: int = 10
+    """Save a checkpoint this often (and always at the end or on Ctrl-C), with ``out_dir``."""
+
+    def __post_init__(self) -> None:
+        """Checks the settings and says which one is wrong and why."""
+        check_positive(
+            self,
+            [
+                "torch_threads",
+                "max_env_steps",
+                "eval_every_env_steps",
+                "eval_episodes",
+                "checkpoint_every_iterations",
+            ],
+        )
+        check_non_negative(self, ["seed"])
+        if self.target_return is not None and not math.isfinite(self.target_return):
+            raise ValueError(
+                f"{type(self).__name__}.target_return must be a finite return or None (the "
+                f"env's reward_threshold), got {self.target_return!r}."
+            )
+
+    def target(self) -> float:
+        """The greedy mean return that counts as solved: ``target_return``, else the env's
+        ``reward_threshold``."""
+        if self.target_return is not None:
+            return self.target_return
+        return reward_threshold(self.env_id)
+
+
+FAST_BUDGET = {
+    "max_env_steps": 1_500,
+    "eval_every_env_steps": 500,
+    "eval_episodes": 3,
+    "checkpoint_every_iterations": 2,
+}
+"""What ``COURSE_FAST=1`` changes for every algorithm: budgets only, never the algorithm or
+the model. Each algorithm adds its own few (``training.FAST_DQN``, ``ppo.FAST_PPO``)."""
+
+Settings = TypeVar("Settings", bound=RunSettings)
+
+
+def field_names(cls: type) -> list[str]:
+    """The fields of a settings class, its bases' first, in order."""
+    return [field.name for field in dataclasses.fields(cls)]
+
+
+def make_settings(
+    cls: type[Settings], fast_overrides: Mapping[str, Any] | None = None, **overrides: Any
+) -> Settings:
+    """Settings of class ``cls``, with the fast budget when ``COURSE_FAST=1``.
+
+    Args:
+        cls: The settings class, e.g. ``DQNSettings``.
+        fast_overrides: What fast mode changes for this algorithm besides :data:`FAST_BUDGET`.
+        **overrides: Fields to change, e.g. ``seed=1``; they win over the fast budget.
+
+    Raises:
+        TypeError: If an override is not a field of ``cls``, listing the fields.
+    """
+    fields = field_names(cls)
+    unknown = sorted(set(overrides) - set(fields))
+    if unknown:
+        raise TypeError(
+            f"Unknown {cls.__name__} field(s) {unknown}. Known fields: {sorted(fields)}."
+        )
+    budget: dict[str, Any] = {}
+    if fast_mode():
+        budget = {**FAST_BUDGET, **(fast_overrides or {})}
+    return cls(**{**budget, **overrides})
+
+
+# --- Settings in notebooks and on the command line ---------------------------------------
+
+
+def setting_docs(cls: type) -> dict[str, str]:
+    """The docstring of each field of the settings class ``cls``, inherited fields included.
+
+    Python keeps no runtime record of the string under a dataclass field, so this parses the
+    source of ``cls`` and of its bases (the same text a reader sees), which keeps the
+    explanations in one place. A field a subclass declares again takes the subclass's text.
+    """
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        body = tree.body[0].body
+        for node, following in itertools.pairwise(body):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(following, ast.Expr)
+                and isinstance(following.value, ast.Constant)
+            ):
+                docs[node.target.id] = " ".join(following.value.value.split())
+    return docs
+
+
+def settings_table(settings: RunSettings) -> pd.DataFrame:
+    """Each setting's value next to the reason for it, one row per field (for notebooks)."""
+    docs = setting_docs(type(settings))
+    return pd.DataFrame(
+        [
+            {"setting": name, "value": getattr(settings, name), "why": docs[name]}
+            for name in field_names(type(settings))
+        ]
+    ).set_index("setting")
+
+
+def _option_kwargs(cls: type, name: str, annotation: Any) -> dict[str, Any]:
+    """The ``add_argument`` keywords that parse a field of this annotation from the command line.
+
+    Raises:
+        TypeError: If the annotation has no command-line form yet, naming the field.
+    """
+    if annotation is bool:
+        return {"action": argparse.BooleanOptionalAction}
+    if annotation is int:
+        return {"type": int, "metavar": "N"}
+    # A None default (the target return) is what not giving the option means.
+    if annotation is float or annotation == float | None:
+        return {"type": float, "metavar": "X"}
+    if annotation is str:
+        return {"type": str, "metavar": "NAME"}
+    if annotation == tuple[int, ...]:
+        return {"type": int, "nargs": "*", "metavar": "WIDTH"}
+    raise TypeError(
+        f"{cls.__name__}.{name} is annotated {annotation}, which has no command-line option. "
+        "Use bool, int, float, str or tuple[int, ...], or add that type to "
+        "settings._option_kwargs."
+    )
+
+
+def _shown(value: Any) -> str:
+    """A default as one would type it on the command line (a tuple: its numbers, or none)."""
+    if isinstance(value, tuple):
+        return " ".join(map(str, value)) or "none"
+    return str(value)
+
+
+def add_settings_arguments(
+    parser: argparse.ArgumentParser,
+    cls: type,
+    *,
+    exclude: Collection[str] = (),
+    fast_overrides: Mapping[str, Any] | None = None,
+) -> None:
+    """Adds one ``--field-name`` option per field of the settings class ``cls``, its docstring
+    as help.
+
+    Options follow the field's annotation: ``int`` and ``float`` take one number, ``bool``
+    is a ``--flag`` / ``--no-flag`` pair, ``tuple[int, ...]`` takes any number of widths
+    (none: an empty tuple). Each help ends with the default, and the fast-mode value where
+    ``COURSE_FAST=1`` changes it. :func:`settings_from_args` turns the parsed options into
+    settings; an option not given keeps :func:`make_settings`' value.
+
+    Args:
+        parser: The parser (or sub-command parser) to add the options to, in their own group.
+        cls: The settings class, e.g. ``DQNSettings``.
+        exclude: Fields the caller sets itself and does not offer, e.g. the benchmark's seed.
+        fast_overrides: What fast mode changes for this algorithm besides :data:`FAST_BUDGET`
+            (shown in the help).
+
+    Raises:
+        ValueError: If ``exclude`` names something that is not a field.
+        TypeError: If a field's annotation has no command-line form.
+
+    Example:
+        >>> parser = argparse.ArgumentParser()
+        >>> add_settings_arguments(parser, RunSettings)
+        >>> args = parser.parse_args(["--seed", "3", "--target-return", "200"])
+        >>> settings = settings_from_args(RunSettings, args, parser)
+        >>> settings.seed, settings.target_return
+        (3, 200.0)
+    """
+    fields = dataclasses.fields(cls)
+    unknown = sorted(set(exclude) - {field.name for field in fields})
+    if unknown:
+        raise ValueError(
+            f"exclude names {unknown}, which are not {cls.__name__} fields; "
+            f"the fields are {[field.name for field in fields]}."
+        )
+    docs = setting_docs(cls)
+    annotations = get_type_hints(cls)
+    fast_values = {**FAST_BUDGET, **(fast_overrides or {})}
+    group = parser.add_argument_group(
+        f"{cls.__name__.removesuffix('Settings')} settings",
+        f"Every field of {cls.__name__}; those not given keep the course default "
+        f"({FAST_ENV_VAR}=1: the fast-mode budget).",
+    )
+    for field in fields:
+        if field.name in exclude:
+            continue
+        fast = ""
+        if field.name in fast_values:
+            fast = f"; {FAST_ENV_VAR}=1: {fast_values[field.name]}"
+        group.add_argument(
+            "--" + field.name.replace("_", "-"),
+            dest=field.name,
+            # Absent from the namespace unless given, so make_settings decides the rest.
+            default=argparse.SUPPRESS,
+            # argparse formats help with %-interpolation, so a literal % must be doubled.
+            help=f"{docs[field.name]} (default: {_shown(field.default)}{fast})".replace("%", "%%"),
+            **_option_kwargs(cls, field.name, annotations[field.name]),
+        )
+
+
+def setting_values(cls: type, values: Mapping[str, Any]) -> dict[str, Any]:
+    """The fields of the settings class ``cls`` among ``values``, lists (argparse, JSON) as tuples.
+
+    Example:
+        >>> setting_values(RunSettings, {"seed": 1, "max_env_steps": 900, "out": "runs"})
+        {'seed': 1, 'max_env_steps': 900}
+    """
+    fields = set(field_names(cls))
+    return {
+        name: tuple(value) if isinstance(value, list) else value
+        for name, value in values.items()
+        if name in fields
+    }
+
+
+def settings_from_args(
+    cls: type[Settings],
+    args: argparse.Namespace,
+    parser: argparse.ArgumentParser,
+    fast_overrides: Mapping[str, Any] | None = None,
+) -> Settings:
+    """The settings a command line asks for: :func:`make_settings` with the options given.
+
+    Args:
+        cls: The settings class the options were added for.
+        args: What ``parser.parse_args`` returned for the options of
+            :func:`add_settings_arguments` (other options in it are ignored).
+        parser: The parser, which reports values that break a rule of ``cls``.
+        fast_overrides: What fast mode changes for this algorithm besides :data:`FAST_BUDGET`.
+
+    Raises:
+        SystemExit: Through ``parser.error`` (status 2, with the usage line) if the values
+            break a rule, e.g. ``--lr 0`` or an ``--epsilon-end`` above ``--epsilon-start``.
+    """
+    try:
+        return make_settings(cls, fast_overrides, **setting_values(cls, vars(args)))
+    except ValueError as error:
+        parser.error(str(error))
+
+
+# --- From settings to an RLlib config: the table -----------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ConfigEntry:
+    """One row of an algorithm's config table: a setting and where RLlib's config takes it.
+
+    The row ``ConfigEntry("lr", "training", "lr")`` means ``config.training(lr=settings.lr)``;
+    :func:`apply_config` makes those calls, and the checkers and the sweep read the same rows.
+
+    Attributes:
+        setting: The settings field, or for a derived value the fields it is derived from,
+            joined by ", " (e.g. ``"epsilon_start, epsilon_decay_steps, epsilon_end"``).
+        method: The ``AlgorithmConfig`` method, e.g. ``"training"``.
+        argument: That method's keyword, e.g. ``"train_batch_size_per_learner"``.
+        value: How the argument's value is derived from the settings; None: the field
+            ``setting`` as it is.
+    """
+
+    setting: str
+    method: str
+    argument: str
+    value: Callable[[Any], Any] | None = None
+
+    @property
+    def settings(self) -> tuple[str, ...]:
+        """The settings fields this row reads."""
+        return tuple(self.setting.split(", "))
+
+    def value_for(self, settings: Any) -> Any:
+        """The argument's value for ``settings``."""
+        if self.value is None:
+            return getattr(settings, self.setting)
+        return self.value(settings)
+
+    def read(self, config: Any) -> Any:
+        """The value as a built ``AlgorithmConfig`` holds it.
+
+        In RLlib 2.61 each method keeps its keyword's value under the same attribute name
+        (``environment(env=...)`` in ``config.env``). A value may still differ from
+        :meth:`value_for`'s where RLlib completes it (a prioritised ``replay_buffer_config``
+        gets RLlib's default ``alpha`` and ``beta``), so compare :meth:`read` with
+        :meth:`read`.
+        """
+        return getattr(config, self.argument)
+
+
+def apply_config(config: Any, table: Sequence[ConfigEntry], settings: Any) -> Any:
+    """Calls each config method of ``table`` once, with its rows' arguments, in table order.
+
+    Args:
+        config: An ``AlgorithmConfig`` (changed and returned).
+        table: The algorithm's rows, e.g. ``training.DQN_CONFIG``.
+        settings: The settings the values come from.
+
+    Returns:
+        The same config, for chaining.
+
+    Example:
+        >>> from ray.rllib.algorithms.ppo import PPOConfig
+        >>> table = [
+        ...     ConfigEntry("env_id", "environment", "env"),
+        ...     ConfigEntry("seed", "debugging", "seed"),
+        ... ]
+        >>> config = apply_config(PPOConfig(), table, RunSettings(seed=3))
+        >>> config.env, config.seed
+        ('CartPoleWithDict-v1', 3)
+    """
+    arguments: dict[str, dict[str, Any]] = {}
+    for entry in table:
+        arguments.setdefault(entry.method, {})[entry.argument] = entry.value_for(settings)
+    for method, keywords in arguments.items():
+        getattr(config, method)(**keywords)
+    return config
