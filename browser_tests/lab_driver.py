@@ -165,7 +165,7 @@ def jupyterlab(root: Path, *, python: str, log: Path, timeout: float = 120) -> I
         "--LabApp.expose_app_in_browser=True",
         f"--LabApp.user_settings_dir={settings}", f"--LabApp.workspaces_dir={root / '.lab'}",
     ]  # fmt: skip
-    if os.geteuid() == 0:  # As the Makefile's LAB_ARGS: Jupyter refuses root unless told.
+    if os.geteuid() == 0:  # As course_utils.__main__.lab_command: Jupyter refuses root unless told.
         command.append("--allow-root")
     env = {**os.environ, "COURSE_FAST": "1"}
     with log.open("w") as log_file:

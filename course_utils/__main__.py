@@ -70,13 +70,12 @@ def add_address_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser(*, train_settings: bool = True) -> argparse.ArgumentParser:
-    """The parser of the four sub-commands.
+    """The parser of the sub-commands.
 
-    Args:
-        train_settings: Give ``train`` and ``tune`` their ``--fast`` and one option per
-            ``DQNSettings`` field (``tune`` all but ``seed``, which its ``--seeds`` sweeps).
-            ``DQNSettings`` is in ``course_utils.training``, which imports Ray, so :func:`main`
-            adds them only for those commands: ``evaluate`` must run without Ray.
+    ``train_settings`` gives ``train`` and ``tune`` their ``--fast`` and one option per
+    ``DQNSettings`` field (``tune`` all but ``seed``, which its ``--seeds`` sweeps).
+    ``DQNSettings`` is in ``course_utils.training``, which imports Ray, so :func:`main` adds
+    them only for those commands: ``evaluate`` must run without Ray.
     """
     parser = argparse.ArgumentParser(
         prog="python -m course_utils", description=__doc__.split("\n")[0]
@@ -341,13 +340,10 @@ def suite_commands() -> list[list[str]]:
 
 
 def run_commands(commands: list[list[str]], *, dry_run: bool, env: dict | None = None) -> int:
-    """Runs the commands one after another, stopping at the first that fails.
+    """Runs the commands one after another; returns the first failing one's exit status, or 0.
 
     While one runs, SIGTERM to this process becomes an exit, and leaving stops the command
     (also on Ctrl-C), so that no JupyterLab is left behind.
-
-    Returns:
-        The exit status of the last command run (0 if all passed, or with ``dry_run``).
     """
     import shlex
     import signal

@@ -2,20 +2,17 @@
 
 Notebook 05 asks two questions of a trained agent with these:
 
-- *Which key does it use?* :func:`zero_key` and :func:`noisy_key` change one key of every
-  observation before the policy sees it (:func:`perturbed` wraps a policy that way), and
-  :func:`key_ablation` plays greedy episodes under each change. A key the policy ignores
-  can be blanked at no cost; a key it needs cannot.
+- *Which key does it use?* :func:`key_ablation` plays greedy episodes with each key zeroed
+  (:func:`zero_key`) or blurred (:func:`noisy_key`) before the policy sees it (:func:`perturbed`
+  wraps a policy that way). A key the policy ignores can be blanked at no cost; a key it needs
+  cannot.
 - *Does it cope with start states it was not trained on?* :func:`start_state_sweep` plays
-  episodes from wider start-state ranges, through Gymnasium's own reset options
+  episodes from wider start-state ranges, through Gymnasium's reset options
   (``reset(options={"low": ..., "high": ...})``, which ``CartPoleEnv.reset`` reads).
 
-Both play with :func:`play`, which is :func:`course_utils.evaluation.run_greedy_episodes`
-(the same start states for the same seed, one batched policy call per step) plus reset
-options and the reason each episode ended, which the question "why does it fail?" needs.
-
-Policies are the course's batched kind (:data:`course_utils.evaluation.GreedyPolicy`): a batch
-of dict observations in, one action per row out. Nothing here imports Ray.
+Both play with :func:`play`: :func:`course_utils.evaluation.run_greedy_episodes` plus the
+reason each episode ended, which the question "why does it fail?" needs. Policies are
+batched (:data:`course_utils.evaluation.GreedyPolicy`). Nothing here imports Ray.
 """
 
 from __future__ import annotations
@@ -30,11 +27,7 @@ import pandas as pd
 
 from course_utils.analysis import bootstrap_ci
 from course_utils.envs import POLE_ANGLE_THRESHOLD
-from course_utils.evaluation import (
-    GreedyPolicy,
-    ObservationBatch,
-    run_greedy_episodes,
-)
+from course_utils.evaluation import GreedyPolicy, ObservationBatch, run_greedy_episodes
 
 ObservationTransform = Callable[[ObservationBatch], ObservationBatch]
 """Maps a batch of dict observations to a changed copy (the input is left as it was)."""
@@ -48,12 +41,10 @@ TIME_LIMIT = "time limit"
 
 @dataclasses.dataclass(frozen=True)
 class EpisodeOutcomes:
-    """Returns of episodes and how each ended.
+    """Returns of episodes, in episode order, and how each ended.
 
-    Attributes:
-        returns: One return per episode, in episode order.
-        endings: Per episode :data:`POLE_FELL`, :data:`CART_LEFT` (the pole first if both)
-            or :data:`TIME_LIMIT`.
+    ``endings`` holds :data:`POLE_FELL`, :data:`CART_LEFT` (the pole first if both) or
+    :data:`TIME_LIMIT` per episode.
     """
 
     returns: tuple[float, ...]
@@ -61,7 +52,6 @@ class EpisodeOutcomes:
 
     @property
     def mean_return(self) -> float:
-        """Mean return over the episodes."""
         return float(np.mean(self.returns))
 
     def ending_counts(self) -> dict[str, int]:
@@ -83,22 +73,8 @@ def play(
     seed: int = 0,
     reset_options: Mapping[str, Any] | None = None,
 ) -> EpisodeOutcomes:
-    """Greedy episodes of the dict CartPole, with how each one ended.
-
-    :func:`course_utils.evaluation.run_greedy_episodes` plays them (episode ``i`` from
-    ``reset(seed=seed + i, options=reset_options)``); each ending is read from the episode's
-    last observation.
-
-    Args:
-        policy: The batched greedy policy.
-        episodes: Number of episodes.
-        seed: Seed of the first episode's start state.
-        reset_options: Passed to every ``reset``, e.g. ``{"low": -0.2, "high": 0.2}`` for
-            start states drawn from [-0.2, 0.2] instead of [-0.05, 0.05].
-
-    Raises:
-        ValueError: If ``episodes`` is not a positive integer.
-    """
+    """Greedy episodes of the dict CartPole, as
+    :func:`~course_utils.evaluation.run_greedy_episodes` plays them, with how each one ended."""
     result = run_greedy_episodes(policy, episodes=episodes, seed=seed, reset_options=reset_options)
     endings = tuple(
         _ending(observation, terminated)
@@ -131,13 +107,9 @@ def zero_key(observations: ObservationBatch, key: str) -> ObservationBatch:
     For CartPole, 0 is the resting state (the cart centred and still, the pole upright and
     still), so a zeroed key tells the policy "nothing is happening here".
 
-    Raises:
-        KeyError: If the batch has no ``key``.
-
-    Example:
-        >>> batch = {"cart": np.ones((2, 2)), "pole": np.ones((2, 2))}
-        >>> zero_key(batch, "cart")["cart"].tolist(), batch["cart"].tolist()
-        ([[0.0, 0.0], [0.0, 0.0]], [[1.0, 1.0], [1.0, 1.0]])
+    >>> batch = {"cart": np.ones((2, 2)), "pole": np.ones((2, 2))}
+    >>> zero_key(batch, "cart")["cart"].tolist(), batch["cart"].tolist()
+    ([[0.0, 0.0], [0.0, 0.0]], [[1.0, 1.0], [1.0, 1.0]])
     """
     _check_key(observations, key)
     changed = dict(observations)
@@ -150,15 +122,8 @@ def noisy_key(
 ) -> ObservationBatch:
     """A copy of the batch with Gaussian noise added to ``key``; the input is unchanged.
 
-    Args:
-        observations: The batch.
-        key: The key to blur.
-        scale: Standard deviation of the noise, one number or one per number of the key
-            (e.g. :func:`signal_spread`, so each signal is blurred by its own typical size).
-        rng: Where the noise comes from (seed it for a reproducible evaluation).
-
-    Raises:
-        KeyError: If the batch has no ``key``.
+    ``scale`` is the noise's standard deviation, one number or one per number of the key
+    (e.g. :func:`signal_spread`, so each signal is blurred by its own typical size).
     """
     _check_key(observations, key)
     values = np.asarray(observations[key])
@@ -176,11 +141,7 @@ def perturbed(policy: GreedyPolicy, transform: ObservationTransform) -> GreedyPo
 def visited_observations(
     policy: GreedyPolicy, *, episodes: int = 5, seed: int = 0
 ) -> ObservationBatch:
-    """Every observation the policy acts on in its own greedy episodes, stacked key by key.
-
-    Raises:
-        ValueError: If ``episodes`` is not a positive integer.
-    """
+    """Every observation the policy acts on in its own greedy episodes, stacked key by key."""
     seen: list[ObservationBatch] = []
 
     def recording(observations: ObservationBatch) -> np.ndarray:
@@ -214,27 +175,16 @@ def key_ablation(
 ) -> pd.DataFrame:
     """Greedy returns of the policy with each key zeroed, and with each key blurred.
 
-    Every condition plays the same start states (see :func:`play`), so differences between
-    the rows come from the change of the observation alone.
-
-    Args:
-        policy: The batched greedy policy.
-        keys: The observation keys to test, e.g. ``("cart", "pole")``.
-        noise_scale: Per key, the noise's standard deviation at level 1 (see
-            :func:`noisy_key`), e.g. :func:`signal_spread` of the visited states.
-        noise_levels: Multiples of ``noise_scale`` to try.
-        episodes: Episodes per condition.
-        seed: Seed of the first episode's start state.
-        noise_seed: Seed of the noise (each condition draws from a fresh generator).
+    Every condition plays the same start states, so differences between the rows come from
+    the change of the observation alone. ``noise_scale`` is, per key, the noise's standard
+    deviation at level 1 (e.g. :func:`signal_spread` of the visited states); each blurred
+    condition draws its noise from a fresh generator seeded with ``noise_seed``.
 
     Returns:
         One row per condition (``"unchanged"``, ``"<key> zeroed"``, ``"<key> + noise x<level>"``):
         ``mean_return`` with the ends of its 95% bootstrap interval over episodes (``ci_low``,
         ``ci_high``), the shortest episode (``min_return``), and how many episodes ended each
         way (:data:`POLE_FELL`, :data:`CART_LEFT`, :data:`TIME_LIMIT`).
-
-    Raises:
-        KeyError: If ``noise_scale`` lacks one of ``keys``.
     """
     missing = [key for key in keys if key not in noise_scale]
     if missing:
@@ -266,22 +216,11 @@ def start_state_sweep(
     episodes: int = 50,
     seed: int = 0,
 ) -> pd.DataFrame:
-    """Greedy returns of each policy for each start-state range, on the same start states.
+    """Greedy returns of each policy (name -> policy) for each start-state range.
 
-    Args:
-        policies: Name -> batched greedy policy.
-        half_widths: Start states uniform in ``[-w, w]`` for each of the four numbers, for
-            each ``w`` here (Gymnasium's reset options ``low=-w``, ``high=w``);
-            0.05 is CartPole's own.
-        episodes: Episodes per policy and range.
-        seed: Seed of the first episode's start state.
-
-    Returns:
-        One row per policy and half width: ``mean_return`` with its 95% bootstrap interval
-        over episodes (``ci_low``, ``ci_high``), ``min_return`` and the ending counts.
-
-    Raises:
-        ValueError: If a half width is not positive.
+    For each ``w`` in ``half_widths`` the start states are uniform in ``[-w, w]`` for each of
+    the four numbers (0.05 is CartPole's own). One row per policy and half width, with the
+    columns of :func:`key_ablation`.
     """
     rows = []
     for half_width in half_widths:

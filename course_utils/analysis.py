@@ -1,30 +1,20 @@
-"""Honest numbers from evaluations and training runs: intervals, tests, areas under curves.
+"""Honest numbers from evaluations and training runs: intervals, a rank test, areas under curves.
 
 Notebook 05 judges agents and configurations with these (notebook 08 its PPO runs):
+:func:`bootstrap_ci` (and :func:`bootstrap_ci_two` for a statistic of two samples, a ratio of
+medians, say), :func:`rank_test`, :func:`area_under_curve`, and :func:`load_benchmark`, which
+reads the committed ``benchmarks/results.json`` of ``benchmarks/time_to_solve.py`` as tables.
 
-- :func:`bootstrap_ci`: a percentile-bootstrap confidence interval of a statistic of one
-  sample (the returns of an agent's evaluation episodes, or one result per training seed);
-  :func:`bootstrap_ci_two` the same for a statistic of two samples (a ratio of medians).
-- :func:`permutation_test`: how often a difference as large as the one observed between two
-  groups of runs arises when the group labels mean nothing (exact for small groups);
-  :func:`rank_test` the same on ranks (the exact Mann-Whitney test), which only asks which
-  group's runs tend to come first.
-- :func:`area_under_curve`: a run's greedy return averaged over a budget of env steps, one
-  number for "how good, how early".
-- :func:`load_benchmark`: a results file of ``benchmarks/time_to_solve.py`` (the committed
-  ``benchmarks/results.json``: its records, with their learning curves and when and where
-  they were measured) as tables. The notebooks pass ``Path("../benchmarks/results.json")``.
-
-The resampling and the tests are scipy's (``scipy.stats.bootstrap``, ``permutation_test``,
-``mannwhitneyu``); notebook 05 has the learner write a bootstrap by hand and checks it against
-:func:`bootstrap_ci`. Nothing here imports Ray.
+The resampling and the test are SciPy's (``scipy.stats.bootstrap`` and ``mannwhitneyu``);
+the functions here check their input and say what the result means. Notebook 05 has the
+learner write a bootstrap by hand and checks it against :func:`bootstrap_ci`. Nothing here
+imports Ray.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -36,20 +26,10 @@ import scipy.stats
 BENCHMARK_FORMAT = "time-to-solve/v2"
 """The results file format :func:`load_benchmark` reads (the benchmark's ``RESULTS_FORMAT``)."""
 
-EXACT_PERMUTATION_LIMIT = 100_000
-"""Largest number of group splits :func:`permutation_test` enumerates; above it, it samples."""
-
 
 @dataclasses.dataclass(frozen=True)
 class Interval:
-    """A point estimate with a confidence interval around it.
-
-    Attributes:
-        estimate: The statistic on the data itself.
-        low: Lower end of the interval.
-        high: Upper end of the interval.
-        confidence: The interval's nominal coverage, e.g. 0.95.
-    """
+    """A point estimate (the statistic on the data itself) with a confidence interval."""
 
     estimate: float
     low: float
@@ -58,7 +38,6 @@ class Interval:
 
     @property
     def width(self) -> float:
-        """``high - low``."""
         return self.high - self.low
 
     def __str__(self) -> str:
@@ -90,13 +69,6 @@ def _sample(values: Any, name: str = "values", *, minimum: int = 1) -> np.ndarra
     return array
 
 
-def _check_confidence(confidence: float, resamples: int) -> None:
-    if not 0 < confidence < 1:
-        raise ValueError(f"confidence must be between 0 and 1, e.g. 0.95, got {confidence!r}.")
-    if resamples < 100:
-        raise ValueError(f"resamples must be at least 100, got {resamples!r}.")
-
-
 def _percentile_bootstrap(
     samples: tuple[np.ndarray, ...],
     statistic: Callable[..., Any],
@@ -109,6 +81,10 @@ def _percentile_bootstrap(
 
     ``statistic`` reduces its samples along ``axis``, as scipy calls it (with ``axis=-1``).
     """
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be between 0 and 1, e.g. 0.95, got {confidence!r}.")
+    if resamples < 100:
+        raise ValueError(f"resamples must be at least 100, got {resamples!r}.")
     result = scipy.stats.bootstrap(
         samples,
         statistic,
@@ -131,37 +107,28 @@ def bootstrap_ci(
     resamples: int = 10_000,
     seed: int = 0,
 ) -> Interval:
-    """Percentile-bootstrap confidence interval of ``statistic(values)`` (scipy's).
+    """Percentile-bootstrap confidence interval of ``statistic(values)`` (SciPy's).
 
     ``scipy.stats.bootstrap(method="percentile")`` draws ``resamples`` samples of
-    ``len(values)`` values *with replacement* from ``values``, computes the statistic on
-    each, and returns the middle ``confidence`` share of those replicates. The interval is
-    about the population the values came from (more episodes from the same start-state
-    distribution; more training runs with other seeds), not about the values themselves.
-    With very few values (5 seeds, say) it is too narrow rather than too wide: a resample
-    never holds a value outside the ones observed.
+    ``len(values)`` values *with replacement*, computes the statistic on each, and returns the
+    middle ``confidence`` share of those replicates. The interval is about the population the
+    values came from (more episodes, more seeds), not about the values themselves. With very
+    few values (5 seeds, say) it is too narrow rather than too wide: a resample never holds a
+    value outside the ones observed.
 
-    Args:
-        values: One number per independent unit: an episode's return, a seed's result; at
-            least two.
-        statistic: Reduces an array along ``axis=-1``, as ``np.mean`` and ``np.median`` do.
-        confidence: Nominal coverage, e.g. 0.95 for the 2.5th to 97.5th percentile.
-        resamples: Bootstrap replicates; 10,000 keeps the percentiles stable to a few %.
-        seed: Seed of the resampling, so the interval is reproducible.
+    ``values`` holds one number per independent unit (an episode's return, a seed's result),
+    at least two; ``statistic`` reduces an array along ``axis=-1``, as ``np.median`` does.
 
-    Raises:
-        ValueError: If ``values`` holds fewer than two numbers or is not finite, or
-            ``confidence`` is not in (0, 1).
-
-    Example:
-        >>> interval = bootstrap_ci([500.0, 500.0, 480.0, 500.0, 310.0])
-        >>> interval.estimate, interval.low <= interval.estimate <= interval.high
-        (458.0, True)
+    >>> interval = bootstrap_ci([500.0, 500.0, 480.0, 500.0, 310.0])
+    >>> interval.estimate, interval.low <= interval.estimate <= interval.high
+    (458.0, True)
     """
-    sample = _sample(values, minimum=2)
-    _check_confidence(confidence, resamples)
     return _percentile_bootstrap(
-        (sample,), statistic, confidence=confidence, resamples=resamples, seed=seed
+        (_sample(values, minimum=2),),
+        statistic,
+        confidence=confidence,
+        resamples=resamples,
+        seed=seed,
     )
 
 
@@ -177,25 +144,11 @@ def bootstrap_ci_two(
     """Percentile-bootstrap interval of a statistic comparing two independent samples.
 
     Each sample is resampled on its own (the two groups of runs share nothing but their seed
-    numbers; ``scipy.stats.bootstrap`` with ``paired=False``), e.g.
-    ``statistic=lambda a, b: np.median(a, axis=-1) / np.median(b, axis=-1)`` for the ratio
-    of the medians.
-
-    Args:
-        first: The first group's values, one per run; at least two.
-        second: The second group's values, one per run; at least two.
-        statistic: Takes two arrays of resampled values (or the 1-D samples, for the estimate)
-            and reduces along the last axis.
-        confidence: Nominal coverage.
-        resamples: Bootstrap replicates.
-        seed: Seed of the resampling.
-
-    Raises:
-        ValueError: If a sample holds fewer than two numbers or is not finite, or
-            ``confidence`` is not in (0, 1).
+    numbers). ``statistic`` takes two arrays and reduces along the last axis, e.g.
+    ``lambda a, b: np.median(a, axis=-1) / np.median(b, axis=-1)`` for the ratio of the
+    medians.
     """
     a, b = _sample(first, "first", minimum=2), _sample(second, "second", minimum=2)
-    _check_confidence(confidence, resamples)
     return _percentile_bootstrap(
         (a, b),
         lambda x, y, axis: statistic(x, y),  # It reduces the last axis, which scipy asks for.
@@ -206,98 +159,36 @@ def bootstrap_ci_two(
 
 
 @dataclasses.dataclass(frozen=True)
-class PermutationTest:
-    """The result of :func:`permutation_test` or :func:`rank_test`.
-
-    Attributes:
-        difference: ``statistic(first) - statistic(second)`` on the data.
-        p_value: Two-sided: twice the smaller of the two one-sided p-values (at most 1), each
-            the share of label reassignments whose difference is at least as far out on that
-            side, the observed one included.
-        splits: How many reassignments were compared.
-        exact: Whether every reassignment was enumerated (else a random sample of them).
-    """
+class RankTest:
+    """The result of :func:`rank_test`."""
 
     difference: float
+    """The first group's mean rank minus the second's."""
+
     p_value: float
-    splits: int
-    exact: bool
-
-
-def permutation_test(
-    first: Sequence[float] | np.ndarray,
-    second: Sequence[float] | np.ndarray,
-    *,
-    statistic: Callable[..., Any] = np.median,
-    samples: int = 20_000,
-    seed: int = 0,
-) -> PermutationTest:
-    """Two-sided permutation test of ``statistic(first) - statistic(second)``.
-
-    If the label ("dict" or "flat", say) made no difference, every way of splitting the pooled
-    values into groups of the same sizes would be as likely as the observed one. The p-value
-    (``scipy.stats.permutation_test``) says how rarely a split gives a difference at least as
-    extreme. With 5 and 5 runs there are only 252 splits, all enumerated, so the smallest
-    p-value possible is 2/252 (0.008).
-
-    Args:
-        first: The first group's values.
-        second: The second group's values.
-        statistic: Reduces an array along ``axis=-1`` (``np.median``, ``np.mean``).
-        samples: Random splits to draw when there are more than
-            :data:`EXACT_PERMUTATION_LIMIT`.
-        seed: Seed of the random splits (not used when exact).
-
-    Raises:
-        ValueError: If a group is empty or not finite.
-
-    Example:
-        >>> permutation_test([1, 2, 3], [4, 5, 6], statistic=np.mean).p_value  # 2 of 20 splits
-        0.1
-    """
-    a, b = _sample(first, "first"), _sample(second, "second")
-    splits = math.comb(a.size + b.size, a.size)
-    exact = splits <= EXACT_PERMUTATION_LIMIT
-    result = scipy.stats.permutation_test(
-        (a, b),
-        lambda x, y, axis: statistic(x, axis=axis) - statistic(y, axis=axis),
-        permutation_type="independent",
-        vectorized=True,
-        axis=-1,
-        n_resamples=np.inf if exact else samples,
-        rng=seed,
-    )
-    compared = splits if exact else samples
-    return PermutationTest(float(result.statistic), float(result.pvalue), compared, exact)
+    """Two-sided, of the exact Mann-Whitney test."""
 
 
 def rank_test(
     first: Sequence[float] | np.ndarray, second: Sequence[float] | np.ndarray
-) -> PermutationTest:
+) -> RankTest:
     """Two-sided exact rank test (``scipy.stats.mannwhitneyu``): do one group's values tend to
     be smaller?
 
     The values are replaced by their ranks in the pooled sample (ties share their average
     rank), so the test ignores by how much the values differ and one extreme run cannot
-    dominate it. The p-value is the exact Mann-Whitney test's (``method="exact"``, which
-    makes no correction for ties); the ``difference`` is the first group's mean rank minus
-    the second's. With 5 and 5 runs, complete separation (every run of one group below every
-    run of the other) gives the smallest p-value possible, 2/252 (0.008).
+    dominate it. ``method="exact"`` makes no correction for ties. With 5 and 5 runs, complete
+    separation (every run of one group below every run of the other) gives the smallest
+    p-value possible, 2/252 (0.008).
 
-    Raises:
-        ValueError: If a group is empty or not finite.
-
-    Example:
-        >>> round(rank_test([1, 2, 3, 4, 5], [6, 7, 8, 9, 10]).p_value, 4)
-        0.0079
+    >>> round(rank_test([1, 2, 3, 4, 5], [6, 7, 8, 9, 10]).p_value, 4)
+    0.0079
     """
     a, b = _sample(first, "first"), _sample(second, "second")
     ranks = scipy.stats.rankdata(np.concatenate([a, b]))
     difference = float(ranks[: a.size].mean() - ranks[a.size :].mean())
     result = scipy.stats.mannwhitneyu(a, b, alternative="two-sided", method="exact")
-    return PermutationTest(
-        difference, float(result.pvalue), math.comb(a.size + b.size, a.size), True
-    )
+    return RankTest(difference, float(result.pvalue))
 
 
 def area_under_curve(
@@ -316,20 +207,9 @@ def area_under_curve(
     counted as staying solved until the budget, which is an assumption. Dividing the area by
     ``budget`` gives a number in return units: 500 for a run solved from the start.
 
-    Args:
-        history: One run's history, e.g. ``train(...).history`` or a benchmark curve.
-        budget: Where the area ends, in units of ``x`` (e.g. 25,000 env steps).
-        x: Column of the horizontal axis.
-        y: Column of the returns; NaN rows (no evaluation) are skipped.
-
-    Raises:
-        ValueError: If ``budget`` is not positive, or the history has no row with numbers in
-            both columns.
-
-    Example:
-        >>> curve = pd.DataFrame({"env_steps": [1000, 2000], "eval_return_mean": [0.0, 500.0]})
-        >>> area_under_curve(curve, budget=4000)  # 0 to 1000 at 0, a ramp, then 500 to 4000
-        312.5
+    >>> curve = pd.DataFrame({"env_steps": [1000, 2000], "eval_return_mean": [0.0, 500.0]})
+    >>> area_under_curve(curve, budget=4000)  # 0 to 1000 at 0, a ramp, then 500 to 4000
+    312.5
     """
     if not budget > 0:
         raise ValueError(f"budget must be a positive number of {x}, got {budget!r}.")
@@ -341,8 +221,7 @@ def area_under_curve(
         raise ValueError(f"The history has no row with numbers in both {x!r} and {y!r}.")
     xs = points[x].to_numpy(dtype=float)
     ys = points[y].to_numpy(dtype=float)
-    inside = xs < budget
-    grid = np.concatenate([[0.0], xs[inside & (xs > 0)], [float(budget)]])
+    grid = np.concatenate([[0.0], xs[(xs > 0) & (xs < budget)], [float(budget)]])
     values = np.interp(grid, xs, ys)
     return float(np.trapezoid(values, grid) / budget)
 
@@ -357,9 +236,8 @@ class BenchmarkResults:
             ``session`` (the key of the measuring session in :attr:`sessions`).
         sessions: Session key -> when, how and where it was measured (``date``,
             ``command``, ``machine``, ``versions``, ``code``, ``note``).
-        curves: ``(config, seed)`` -> that run's learning curve, one row per iteration
-            (``env_steps``, ``time_s`` of the training loop, ``eval_return_mean``,
-            ``episode_return_mean``); runs measured without curves are absent.
+        curves: ``(config, seed)`` -> that run's learning curve, one row per iteration;
+            runs measured without curves are absent.
     """
 
     records: pd.DataFrame
@@ -367,11 +245,7 @@ class BenchmarkResults:
     curves: dict[tuple[str, int], pd.DataFrame]
 
     def runs(self, config: str) -> pd.DataFrame:
-        """The records of one configuration, by seed.
-
-        Raises:
-            KeyError: If the file has no run of ``config``, listing the ones it has.
-        """
+        """The records of one configuration, by seed."""
         rows = self.records[self.records["config"] == config]
         if rows.empty:
             raise KeyError(
@@ -381,11 +255,7 @@ class BenchmarkResults:
         return rows.set_index("seed").sort_index()
 
     def histories(self, config: str) -> list[pd.DataFrame]:
-        """The learning curves of one configuration's runs, in seed order (for plotting).
-
-        Raises:
-            KeyError: If a run of ``config`` was measured without its curve.
-        """
+        """The learning curves of one configuration's runs, in seed order (for plotting)."""
         seeds = self.runs(config).index
         lacking = [seed for seed in seeds if (config, seed) not in self.curves]
         if lacking:
@@ -397,11 +267,7 @@ class BenchmarkResults:
         return [self.curves[(config, seed)] for seed in seeds]
 
     def session_of(self, config: str) -> dict[str, Any]:
-        """When, how and where one configuration's runs were measured.
-
-        Raises:
-            ValueError: If its runs come from more than one session.
-        """
+        """When, how and where one configuration's runs were measured (all in one session)."""
         keys = sorted(self.runs(config)["session"].unique())
         if len(keys) != 1:
             raise ValueError(f"The runs of {config!r} come from several sessions: {keys}.")
@@ -411,13 +277,8 @@ class BenchmarkResults:
 def load_benchmark(path: str | Path) -> BenchmarkResults:
     """Reads a results file of ``benchmarks/time_to_solve.py --json``.
 
-    Args:
-        path: The file, e.g. ``Path("../benchmarks/results.json")`` from a notebook: the
-            committed results are in the repository, not in the installed package.
-
-    Raises:
-        FileNotFoundError: If there is no such file.
-        ValueError: If the file is not of :data:`BENCHMARK_FORMAT`.
+    From a notebook, ``path`` is ``Path("../benchmarks/results.json")``: the committed
+    results are in the repository, not in the installed package.
     """
     path = Path(path)
     if not path.is_file():

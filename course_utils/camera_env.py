@@ -1,13 +1,10 @@
 """Notebook 07's multi-modal CartPole: a camera image, a vector of velocities, a category.
 
-Importing this module registers the Gymnasium id :data:`ENV_ID` (``CartPoleWithCamera-v1``)
-in the importing process; :func:`register_with_rllib` registers the env creator
-:func:`make_env` with RLlib under the same name, as :mod:`course_utils.envs` does for the dict
-CartPole. :class:`CartPoleCamera` draws the image from CartPole's state.
-
-Notebook 07's ablation trains on the same env without its camera:
-:class:`CartPoleWithoutCamera`, Gymnasium id :data:`NO_CAMERA_ENV_ID`
-(``CartPoleWithoutCamera-v1``, made by :func:`make_no_camera_env`), registered alongside.
+Importing this module registers the Gymnasium ids :data:`ENV_ID` (``CartPoleWithCamera-v1``)
+and :data:`NO_CAMERA_ENV_ID` (``CartPoleWithoutCamera-v1``, notebook 07's ablation without
+the camera) in the importing process; :func:`register_with_rllib` registers their creators
+with RLlib, as :mod:`course_utils.envs` does for the dict CartPole. :class:`CartPoleCamera`
+draws the image from CartPole's state.
 """
 
 from __future__ import annotations
@@ -24,17 +21,14 @@ from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 from course_utils.envs import (
     CAMERA_ENV_ID,
     CART_X_THRESHOLD,
-    MAX_EPISODE_STEPS,
     NO_CAMERA_ENV_ID,
-    REWARD_THRESHOLD,
     CartPoleWithDict,
+    register_gymnasium_id,
 )
 
 ENV_ID = CAMERA_ENV_ID
-"""Gymnasium id of the camera CartPole (``CartPoleWithCamera-v1``, defined with the course's
-other ids in :mod:`course_utils.envs`), with CartPole-v1's 500-step limit. The same module
-defines :data:`NO_CAMERA_ENV_ID` (``CartPoleWithoutCamera-v1``), the id of
-:class:`CartPoleWithoutCamera`, which this module registers too."""
+"""Gymnasium id of the camera CartPole, with CartPole-v1's 500-step limit (the course's ids
+are defined in :mod:`course_utils.envs`)."""
 
 CAMERA_SIZE = 32
 """Height and width of the camera image in pixels. 32 rather than 48: a 2-vector and a
@@ -103,23 +97,8 @@ class CartPoleCamera:
     ``pole_width`` wide, on a black background. Each pixel is the mean of ``supersampling x
     supersampling`` point samples inside it (area averaging of an image drawn that much
     larger), so the grey level of a pixel on an edge says how much of it the shape covers,
-    and a shift much smaller than a pixel changes the image. Only the pixels inside the
-    bounding box of the cart and the pole are sampled, which gives the same image as sampling
-    all of them, faster.
-
-    The image depends on the cart's position and the pole's angle only, and the same state
-    always gives the same image.
-
-    Args:
-        size: Height and width of the image in pixels.
-        supersampling: Samples per pixel along each axis.
-        pole_width: Width of the drawn pole in metres.
-
-    Attributes:
-        size: Height and width of the image in pixels.
-        supersampling: Samples per pixel along each axis.
-        pole_width: Width of the drawn pole in metres.
-        pixel: Width (and height) of one pixel in metres, ``VIEW_WIDTH / size``.
+    and a shift much smaller than a pixel changes the image. The same state always gives the
+    same image. ``size`` is in pixels, ``pole_width`` and ``pixel`` (a pixel's width) in metres.
 
     Raises:
         ValueError: If ``size``, ``supersampling`` or ``pole_width`` is not positive.
@@ -160,15 +139,11 @@ class CartPoleCamera:
         return (self.size, self.size, 1)
 
     def draw(self, x: float, theta: float) -> np.ndarray:
-        """Draws the cart at position ``x`` (metres) with its pole at angle ``theta``.
+        """Draws the cart at position ``x`` with its pole at angle ``theta``: a new uint8 image.
 
-        Args:
-            x: Cart position, CartPole's ``state[0]`` (0 is the middle of the view).
-            theta: Pole angle in radians, CartPole's ``state[2]`` (positive: the top leans
-                to the right, as in ``render``).
-
-        Returns:
-            A new ``(size, size, 1)`` uint8 array; row 0 is the top of the view.
+        ``x`` and ``theta`` are CartPole's ``state[0]`` (metres, 0 is the middle of the view)
+        and ``state[2]`` (radians, positive: the top leans to the right, as in ``render``).
+        Row 0 of the image is the top of the view.
         """
         image = np.zeros(self.shape, np.uint8)
         sin, cos = math.sin(theta), math.cos(theta)
@@ -179,7 +154,8 @@ class CartPoleCamera:
         corners_y = [hinge_y + a * cos - c * sin for a in along for c in across]
         corners_x += [x - CART_WIDTH / 2, x + CART_WIDTH / 2]
         corners_y += [CART_CENTRE_HEIGHT - CART_HEIGHT / 2, CART_CENTRE_HEIGHT + CART_HEIGHT / 2]
-        # The pixels that the shapes' bounding box touches, within the image.
+        # Only the pixels that the shapes' bounding box touches are sampled: the same image
+        # as sampling all of them, faster.
         left = max(math.floor((min(corners_x) + VIEW_WIDTH / 2) / self.pixel), 0)
         right = min(math.ceil((max(corners_x) + VIEW_WIDTH / 2) / self.pixel), self.size)
         top = max(math.floor((VIEW_WIDTH - max(corners_y)) / self.pixel), 0)
@@ -205,7 +181,7 @@ class CartPoleCamera:
 
 
 def camera_observation_space(size: int = CAMERA_SIZE) -> spaces.Dict:
-    """Returns the observation space of :class:`CartPoleWithCamera`.
+    """The observation space of :class:`CartPoleWithCamera`.
 
     Example:
         >>> space = camera_observation_space()
@@ -227,8 +203,7 @@ OBSERVATION_KEYS: tuple[str, ...] = tuple(camera_observation_space())
 
 
 def no_camera_observation_space() -> spaces.Dict:
-    """Returns the observation space of :class:`CartPoleWithoutCamera`: the camera's minus
-    ``"camera"``.
+    """The observation space of :class:`CartPoleWithoutCamera`: the camera's minus ``"camera"``.
 
     Example:
         >>> list(no_camera_observation_space().keys())
@@ -253,12 +228,6 @@ def to_camera_observation(
     value is new (the image is drawn, ``"motion"`` is a copy), so an observation cannot
     change after it is returned.
 
-    Args:
-        state: CartPole's state.
-        previous_action: The action that led to ``state`` (:data:`INITIAL_PREVIOUS_ACTION`
-            after a reset).
-        camera: Draws the image.
-
     Example:
         >>> observation = to_camera_observation(np.array([0.0, 1.0, 0.0, 2.0]), 1, CartPoleCamera())
         >>> observation["motion"], observation["previous_action"]
@@ -272,8 +241,7 @@ def to_camera_observation(
 
 
 def vector_observation(state: np.ndarray, previous_action: int) -> dict[str, Any]:
-    """The keys beside the camera: ``"motion"`` (a copy of the velocities) and
-    ``"previous_action"``; the whole observation of :class:`CartPoleWithoutCamera`.
+    """The keys beside the camera, the whole observation of :class:`CartPoleWithoutCamera`.
 
     Example:
         >>> vector_observation(np.array([0.0, 1.0, 0.0, 2.0]), 1)
@@ -329,29 +297,14 @@ class CartPoleWithCamera(CartPoleWithDict):
     After ``reset``, ``previous_action`` is 0 (:data:`INITIAL_PREVIOUS_ACTION`), the same value
     as a push to the left: no push has happened yet.
 
-    ## Rewards
+    ## Rewards, Starting State, Episode End, Arguments
 
-    +1 for every step, including the step that ends the episode (at most 500). With
-    ``sutton_barto_reward=True``: 0 per step and -1 on failure, as in CartPole-v1.
-
-    ## Starting State
-
-    CartPole's four numbers are drawn uniformly from [-0.05, 0.05] with ``self.np_random``,
-    so the same seed gives the same episode, images included.
-
-    ## Episode End
-
-    1. Termination: the pole angle leaves +-12 degrees (+-0.2095 rad).
-    2. Termination: the cart position leaves +-2.4 (the cart's centre reaches the edge of
-       the image).
-    3. Truncation: the episode reaches 500 steps. The registered id ``CartPoleWithCamera-v1``
-       adds this limit (a ``TimeLimit`` wrapper); the bare class has none.
-
-    ## Arguments
-
-    One RLlib ``env_config`` dict, or Gymnasium's keyword arguments, or both mixed. Allowed
-    keys: ``render_mode`` (``None``, ``"rgb_array"`` or ``"human"``) and
-    ``sutton_barto_reward`` (bool). ``render()`` draws CartPole's full-size colour scene, as
+    Those of :class:`~course_utils.envs.CartPoleWithDict`, i.e. CartPole-v1's: +1 per step;
+    the state drawn from [-0.05, 0.05] with ``self.np_random`` (the same seed gives the same
+    episode, images included); termination when the pole angle leaves +-12 degrees or the
+    cart's centre leaves the image (+-2.4), truncation at 500 steps in the registered id;
+    one RLlib ``env_config`` dict or Gymnasium's keyword arguments (``render_mode``,
+    ``sutton_barto_reward``). ``render()`` draws CartPole's full-size colour scene, as
     CartPole-v1 does; the camera image is only in the observation.
 
     ```python
@@ -371,17 +324,7 @@ class CartPoleWithCamera(CartPoleWithDict):
     """
 
     def __init__(self, config: Mapping[str, Any] | None = None, **kwargs: Any) -> None:
-        """Creates the environment; the arguments and their checks are CartPoleWithDict's.
-
-        Args:
-            config: An RLlib ``env_config`` (any mapping, an ``EnvContext`` included).
-            **kwargs: Gymnasium-style keyword arguments; they override ``config``.
-
-        Raises:
-            TypeError: If ``config`` is not a mapping.
-            ValueError: If a key is not one of :data:`~course_utils.envs.ALLOWED_CONFIG_KEYS`
-                or the render mode is unknown.
-        """
+        """Creates the environment; the arguments and their checks are CartPoleWithDict's."""
         super().__init__(config, **kwargs)
         self.camera = CartPoleCamera()
         self.observation_space = camera_observation_space(self.camera.size)
@@ -391,25 +334,19 @@ class CartPoleWithCamera(CartPoleWithDict):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Any], dict[str, Any]]:
-        """Starts an episode; see the class docstring for the starting state."""
         self.previous_action = INITIAL_PREVIOUS_ACTION
         return super().reset(seed=seed, options=options)
 
     def step(
         self, action: int | np.integer
     ) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
-        """Pushes the cart; returns ``(observation, reward, terminated, truncated, info)``.
-
-        Raises:
-            ValueError: If ``action`` is not 0 or 1.
-            RuntimeError: If called before :meth:`reset`.
-        """
+        # Recorded before the observation that reports it; an invalid step (a wrong action,
+        # no reset yet) leaves it alone and raises in CartPoleWithDict.step.
         if self.action_space.contains(action) and self.state is not None:
-            self.previous_action = int(action)  # before the observation that reports it
+            self.previous_action = int(action)
         return super().step(action)
 
     def observation(self, state: np.ndarray) -> dict[str, Any]:
-        """The camera image, the velocities and the previous action for CartPole's ``state``."""
         return to_camera_observation(state, self.previous_action, self.camera)
 
 
@@ -430,29 +367,18 @@ class CartPoleWithoutCamera(CartPoleWithCamera):
     """
 
     def __init__(self, config: Mapping[str, Any] | None = None, **kwargs: Any) -> None:
-        """Creates the environment; the arguments and their checks are CartPoleWithDict's."""
         super().__init__(config, **kwargs)
         self.observation_space = no_camera_observation_space()
 
     def observation(self, state: np.ndarray) -> dict[str, Any]:
-        """The velocities and the previous action for CartPole's ``state`` (no image drawn)."""
-        return vector_observation(state, self.previous_action)
+        return vector_observation(state, self.previous_action)  # no image drawn
 
 
 def register_env() -> None:
     """Registers :data:`ENV_ID` and :data:`NO_CAMERA_ENV_ID` with Gymnasium; calling it again
     does nothing."""
-    for env_id, env_class in (
-        (ENV_ID, CartPoleWithCamera),
-        (NO_CAMERA_ENV_ID, CartPoleWithoutCamera),
-    ):
-        if env_id not in gym.registry:
-            gym.register(
-                id=env_id,
-                entry_point=f"course_utils.camera_env:{env_class.__name__}",
-                max_episode_steps=MAX_EPISODE_STEPS,
-                reward_threshold=REWARD_THRESHOLD,
-            )
+    register_gymnasium_id(ENV_ID, CartPoleWithCamera)
+    register_gymnasium_id(NO_CAMERA_ENV_ID, CartPoleWithoutCamera)
 
 
 def make_env(config: Mapping[str, Any] | None = None) -> gym.Env:

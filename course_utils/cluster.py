@@ -91,14 +91,9 @@ def _environment(env: Mapping[str, str] | None) -> dict[str, str] | None:
 def ensure_auth_token(env: Mapping[str, str] | None = None) -> None:
     """Runs ``ray get-auth-token --generate``: creates ``~/.ray/auth_token`` if none exists.
 
-    The command prints the token; it is captured here and never shown.
-
-    Args:
-        env: Variables to set for the command (e.g. another ``HOME``), on top of this
-            process's environment.
-
-    Raises:
-        RuntimeError: If the command fails, with its error output.
+    The token the command prints is captured and never shown. ``env`` (e.g. another
+    ``HOME``) goes on top of this process's environment. Raises RuntimeError, with the
+    command's error output, if it fails.
     """
     completed = subprocess.run(
         [str(ray_executable()), "get-auth-token", "--generate"],
@@ -149,15 +144,9 @@ def wait_for_head(
 ) -> str:
     """Waits until the head that ``process`` runs is up; returns the address Ray wrote.
 
-    Args:
-        process: The ``ray start --head --block`` process.
-        temp_dir: Its ``--temp-dir``, where Ray writes :data:`ADDRESS_FILE` once it is up.
-        timeout_s: Seconds to wait.
-        log_path: The file the process writes its output to, quoted in an error.
-
-    Raises:
-        RuntimeError: If the process ends first (e.g. no auth token) or the head is not up
-            within ``timeout_s``; the message says which, with the end of the log.
+    Ray writes :data:`ADDRESS_FILE` into the head's ``temp_dir`` once it is up. Raises
+    RuntimeError if the process ends first (e.g. no auth token) or the head is not up within
+    ``timeout_s``; the message says which, with the end of the log at ``log_path``.
     """
     address_file = Path(temp_dir) / ADDRESS_FILE
     deadline = time.monotonic() + timeout_s
@@ -198,10 +187,8 @@ def stop_head(process: subprocess.Popen, *, timeout_s: float = STOP_TIMEOUT_S) -
 
     A ``ray start --block`` process answers SIGTERM by stopping every process it started
     (Ray's ``Node`` SIGTERM handler) and exiting. Whatever still runs after ``timeout_s``
-    (or 10 s after that process is gone) is killed by its process id.
-
-    Returns:
-        ``"pid name"`` of each process that had to be killed; empty when SIGTERM was enough.
+    (or 10 s after that process is gone) is killed by its process id. Returns ``"pid name"``
+    of each process that had to be killed; empty when SIGTERM was enough.
     """
     processes = ray_processes_of(process)
     if process.poll() is None:
@@ -252,22 +239,10 @@ def local_cluster(
     The auth token is created first if there is none; the head gets a free port and its own
     temp dir (removed afterwards); it is stopped even if the block raises, and every process
     it started is gone when the block exits (those that outlive SIGTERM are killed and listed
-    in :attr:`LocalCluster.killed`).
-
-    Args:
-        num_cpus: CPUs the node offers.
-        object_store_memory: Bytes of object store.
-        env: Variables to set for ``ray start`` and the token command, on top of this
-            process's environment (e.g. another ``HOME``, whose ``.ray/auth_token`` is then
-            created and used).
-        log_path: File for the output of ``ray start``; None: discarded.
-        start_timeout_s: Seconds to wait for the head to come up.
-
-    Yields:
-        The running :class:`LocalCluster`.
-
-    Raises:
-        RuntimeError: If the head does not come up (see :func:`wait_for_head`).
+    in :attr:`LocalCluster.killed`). ``env`` goes on top of this process's environment for
+    ``ray start`` and the token command (e.g. another ``HOME``, whose ``.ray/auth_token`` is
+    then created and used); ``log_path`` keeps the output of ``ray start`` (None: discarded).
+    Raises RuntimeError if the head does not come up (see :func:`wait_for_head`).
     """
     ensure_auth_token(env)
     port = free_port()

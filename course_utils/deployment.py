@@ -1,19 +1,15 @@
 """The deployment runtime: a trained module as a plain PyTorch file, loaded and run without Ray.
 
-- :func:`export_policy` writes a module's greedy network (:class:`~course_utils.evaluation.
-  GreedyNetwork`: DQN's Q-values or PPO's ``action_dist_inputs``) as a ``torch.export``
-  program with metadata, :data:`POLICY_FORMAT`. It takes each key in the dtype RLlib hands
-  the module (a uint8 image as uint8, a ``Discrete`` as int64, floats as float32;
-  :func:`network_dtype`).
-- :func:`load_policy` reads it with torch alone and gives a :class:`TorchPolicy`, which checks
-  keys, shapes, dtypes, categorical ranges and finite numbers before it acts, refusing a wrong
-  observation with :class:`ObservationError`: the form to ship into an application.
-- :func:`measure_latency` times a policy per call, on a batch from :func:`example_batch`.
+:func:`export_policy` writes a module's greedy network (:class:`~course_utils.evaluation.
+GreedyNetwork`) as a ``torch.export`` program with metadata; :func:`load_policy` reads it with
+torch alone as a :class:`TorchPolicy`, which refuses a wrong observation (keys, shapes, dtypes,
+categorical ranges, NaN) with :class:`ObservationError` before it acts; :func:`measure_latency`
+times it.
 
 Notebooks 04, 05, 07 and 08, ``python -m course_utils train|evaluate``,
 ``scripts/make_pretrained.py`` and ``scripts/act_without_ray.py`` use it. It imports no Ray
 (only :func:`export_policy`, given an RLlib module, runs RLlib code), so a deployed application
-that loads and runs a policy never starts, or even imports, Ray.
+that loads and runs a policy never imports Ray.
 """
 
 from __future__ import annotations
@@ -43,12 +39,10 @@ POLICY_FORMAT = "rllib-dict-obs-course/policy-v1"
 class ObservationError(ValueError):
     """A wrong observation handed to a :class:`TorchPolicy`, refused before the network runs.
 
-    Every check of :meth:`TorchPolicy.network_inputs` and :meth:`TorchPolicy.act` raises
-    this one type, a missing key included, so an application catches every wrong observation
-    in one ``except ObservationError``. It is a ``ValueError`` only, not a ``KeyError``: the
-    caller passed a wrong argument and looked nothing up (and a ``KeyError`` prints its
-    message in quotes). The message names the key, what it got, what the policy expects, and
-    the fix.
+    Every check raises this one type, a missing key included, so an application catches every
+    wrong observation in one ``except``. It is not a ``KeyError``: the caller passed a wrong
+    argument and looked nothing up (and a ``KeyError`` prints its message in quotes). The
+    message names the key, what it got, what the policy expects, and the fix.
 
     Example:
         >>> cart = {"path": ["cart"], "shape": [2], "dtype": "float32", "low": None, "high": None}
@@ -69,11 +63,10 @@ class InputSpec:
 
     Attributes:
         path: The key, and the keys inside a nested ``Dict`` that lead to it.
-        shape: The shape of one observation's value (without the batch axis).
-        dtype: The NumPy dtype the network receives it in: the dtype RLlib hands the
-            RLModule, floats as float32 and integers and booleans unchanged.
+        shape: The shape of one observation (without the batch axis).
+        dtype: The NumPy dtype the network receives: the one RLlib hands the module.
         low: For a categorical key (``Discrete``, ``MultiDiscrete``, ``MultiBinary``), the
-            smallest value allowed (a number, or a nested list per component); else None.
+            smallest value allowed (a number, or a list per component); else None.
         high: The largest value allowed, like ``low``.
     """
 
@@ -90,42 +83,25 @@ class InputSpec:
 
     @classmethod
     def from_metadata(cls, entry: Mapping[str, Any]) -> InputSpec:
-        """The spec as :func:`export_policy` wrote it into the metadata's ``inputs``."""
         return cls(
             tuple(entry["path"]), tuple(entry["shape"]), entry["dtype"], entry["low"], entry["high"]
         )
 
 
-def network_dtype(space: gym.Space) -> np.dtype:
-    """The dtype an RLlib module receives a key of this space in, on the new API stack.
-
-    RLlib stacks the episodes' observations keeping their dtype, then converts with
-    ``convert_to_torch_tensor`` (``ray/rllib/utils/torch_utils.py``), which turns float
-    arrays into float32 (float16 excepted, which the branch then casts to float32: the same
-    values) and leaves integer and boolean arrays as they are.
-
-    Example:
-        >>> network_dtype(gym.spaces.Box(0, 255, (4, 4, 1), np.uint8))
-        dtype('uint8')
-        >>> network_dtype(gym.spaces.Box(-1.0, 1.0, (2,), np.float64))
-        dtype('float32')
-    """
-    dtype = np.dtype(space.dtype)
-    return np.dtype(np.float32) if np.issubdtype(dtype, np.floating) else dtype
-
-
-def input_specs(observation_space: gym.spaces.Dict, path: tuple[str, ...] = ()) -> dict[str, Any]:
-    """One :class:`InputSpec` per (possibly nested) key of a ``Dict`` space, nested as it is.
-
-    Raises:
-        ValueError: If a sub-space is none of Box, Discrete, MultiDiscrete, MultiBinary, Dict.
-    """
+def _input_specs(observation_space: gym.spaces.Dict, path: tuple[str, ...] = ()) -> dict[str, Any]:
+    """One :class:`InputSpec` per (possibly nested) key of a ``Dict`` space, nested as it is."""
     specs: dict[str, Any] = {}
     for key, space in observation_space.spaces.items():
         key_path = (*path, key)
         if isinstance(space, gym.spaces.Dict):
-            specs[key] = input_specs(space, key_path)
+            specs[key] = _input_specs(space, key_path)
             continue
+        # The dtype the module receives: RLlib's convert_to_torch_tensor
+        # (ray/rllib/utils/torch_utils.py) turns float arrays into float32 (float16 too, here:
+        # the same values) and leaves integers and booleans as they are.
+        dtype = np.dtype(space.dtype)
+        if np.issubdtype(dtype, np.floating):
+            dtype = np.dtype(np.float32)
         low = high = None
         if isinstance(space, gym.spaces.Discrete):
             low, high = int(space.start), int(space.start + space.n - 1)
@@ -138,27 +114,17 @@ def input_specs(observation_space: gym.spaces.Dict, path: tuple[str, ...] = ()) 
                 f"{key_name(key_path, 'observations')} has the space {space}; an exported "
                 "policy takes Box, Discrete, MultiDiscrete, MultiBinary and nested Dict keys."
             )
-        specs[key] = InputSpec(key_path, tuple(space.shape), network_dtype(space).name, low, high)
+        specs[key] = InputSpec(key_path, tuple(space.shape), dtype.name, low, high)
     return specs
 
 
 def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: gym.Space) -> Path:
-    """Writes the module's greedy network as a ``torch.export`` file; needs no Ray to load.
+    """Writes the module's greedy network to ``path`` (``policy.pt``) as a ``torch.export`` file.
 
-    For a DQN module the network returns Q-values; for a PPO module (notebook 08) its
-    ``action_dist_inputs`` (the metadata's ``scores`` says which); the loaded policy acts by
-    their argmax either way. The program takes each key in the dtype RLlib hands the module
-    (:func:`network_dtype`: a uint8 image as uint8, a ``Discrete`` value as int64, floats as
-    float32), so the conversions inside the network (an image's scaling, a one-hot) run on
-    the same values.
-
-    Args:
-        rl_module: The trained RLlib DQN or PPO module (``algo.get_module()``).
-        path: Output file, conventionally ``policy.pt``.
-        observation_space: The env's ``Dict`` observation space (keys, shapes, dtypes).
-
-    Returns:
-        The path written.
+    The network returns a DQN module's Q-values or a PPO module's ``action_dist_inputs`` (the
+    metadata's ``scores`` says which). It takes each key in the dtype RLlib hands the module
+    (a uint8 image as uint8, a ``Discrete`` as int64, floats as float32), so the conversions
+    inside it (an image's scaling, a one-hot) run on the same values as in training.
 
     Raises:
         ValueError: If the space is not a ``Dict`` or holds a key no policy can take.
@@ -167,12 +133,12 @@ def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: 
         raise ValueError(
             f"export_policy needs the env's Dict observation space, got {observation_space}."
         )
-    specs = input_specs(observation_space)
+    specs = _input_specs(observation_space)
     network = GreedyNetwork(
         copy.deepcopy(rl_module).cpu().eval(), observation_space=observation_space
     )
     example = tree.map_structure(
-        lambda spec: torch.zeros((2, *spec.shape), dtype=_torch_dtype(spec)), specs
+        lambda spec: torch.from_numpy(np.zeros((2, *spec.shape), spec.dtype)), specs
     )
     batch = torch.export.Dim("batch", min=1)
     dynamic = {"observations": tree.map_structure(lambda spec: {0: batch}, specs)}
@@ -184,16 +150,7 @@ def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: 
         "shapes": tree.map_structure(lambda spec: list(spec.shape), specs),
         "flatten": network.flatten,
         "scores": network.scores,
-        "inputs": [
-            {
-                "path": list(spec.path),
-                "shape": list(spec.shape),
-                "dtype": spec.dtype,
-                "low": spec.low,
-                "high": spec.high,
-            }
-            for spec in tree.flatten(specs)
-        ],
+        "inputs": [dataclasses.asdict(spec) for spec in tree.flatten(specs)],
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -202,10 +159,6 @@ def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: 
     with path.open("wb") as file:
         torch.export.save(program, file, extra_files={"metadata.json": json.dumps(metadata)})
     return path
-
-
-def _torch_dtype(spec: InputSpec) -> torch.dtype:
-    return torch.from_numpy(np.zeros(0, spec.dtype)).dtype
 
 
 def _describe(values: np.ndarray) -> str:
@@ -225,11 +178,7 @@ def _count(spec: InputSpec) -> str:
 
 
 def _numbers(values: Any, spec: InputSpec, *, root: str) -> np.ndarray:
-    """The value as a NumPy array of numbers, or an ObservationError that says what it is.
-
-    ``root`` names the argument as in :func:`_gather`: ``"observations"`` for a batch (the
-    value then has a batch axis), ``"observation"`` for the one observation of ``act``.
-    """
+    """The value as a NumPy array of numbers; ``root`` names the argument, as in :func:`_gather`."""
     name, expected = key_name(spec.path, root), _expected(spec, batch=root == "observations")
     try:
         array = np.asarray(values)
@@ -248,7 +197,7 @@ def _numbers(values: Any, spec: InputSpec, *, root: str) -> np.ndarray:
 
 
 def _converted(values: Any, spec: InputSpec) -> np.ndarray:
-    """One key's batch as the network takes it, or an ObservationError that says what is wrong."""
+    """One key's batch as the network takes it, after every check of that key."""
     raw = _numbers(values, spec, root="observations")
     expected = _expected(spec, batch=True)
     if raw.shape == spec.shape:
@@ -257,7 +206,7 @@ def _converted(values: Any, spec: InputSpec) -> np.ndarray:
             f"policy expects {expected}. Fix: call policy.act(observation) for one "
             f"observation, or add the batch axis ({spec.name}[None])."
         )
-    if raw.shape[1:] != spec.shape or raw.ndim != len(spec.shape) + 1:
+    if raw.shape[1:] != spec.shape:
         transposed = len(spec.shape) == 1 and raw.ndim == 2 and raw.shape[0] == spec.shape[0]
         fix = (
             f"it looks transposed, one column per observation: pass {spec.name}.T"
@@ -332,7 +281,7 @@ def _gather(
     *,
     root: str = "observations",
 ) -> dict[tuple[str, ...], Any]:
-    """The value for every leaf of ``expected``, with errors for wrong keys.
+    """The value for every leaf of ``expected``, refusing missing and extra keys.
 
     ``root`` names the argument in messages: ``"observations"`` for a batch, ``"observation"``
     for the single observation :meth:`TorchPolicy.act` takes.
@@ -382,14 +331,8 @@ class TorchPolicy:
     for: the keys, each key's shape and dtype (an integer key, e.g. a uint8 image, takes
     integers only, since a float there is usually an image already scaled to [0, 1]), the
     range of a categorical key, finite numbers in a float key, and one batch size for all
-    keys. A mismatch raises :class:`ObservationError`, which names the key, what it got,
-    what it expects and the fix, instead of acting: the network itself would turn any
-    numbers into an action, a NaN included. Notebooks 04 and 05 use it.
-
-    Example:
-        >>> policy = load_policy("runs/latest/policy.pt")  # doctest: +SKIP
-        >>> policy({"cart": np.zeros((1, 2)), "pole": np.zeros((1, 2))})  # doctest: +SKIP
-        array([0])
+    keys. A mismatch raises :class:`ObservationError` instead of acting: the network itself
+    would turn any numbers into an action, a NaN included.
     """
 
     def __init__(self, network: Callable, metadata: dict[str, Any]) -> None:
@@ -404,14 +347,16 @@ class TorchPolicy:
             lambda path, _: by_path.get(path), metadata["shapes"]
         )
 
-    def network_inputs(self, observations: ObservationBatch) -> dict[str, Any]:
-        """The batch as the network's tensors, after the checks above.
+    @property
+    def scores(self) -> str:
+        """What the network returns: ``"q_values"`` (DQN) or ``"action_dist_inputs"`` (PPO)."""
+        return self.metadata["scores"]
+
+    def action_scores(self, observations: ObservationBatch) -> np.ndarray:
+        """The network's scores, shape ``(batch, num_actions)``: Q-values or action logits.
 
         Raises:
-            ObservationError: If a key the policy was trained on is missing or one it was not
-                trained on is there, a key's value has the wrong shape, a dtype that cannot
-                be cast without changing values, values outside a categorical key's range or
-                NaN or infinite numbers, or the keys' batch sizes differ.
+            ObservationError: If the batch is not what the policy was exported for.
         """
         leaves = _gather(observations, self._expected)
         arrays = {spec.path: _converted(leaves[spec.path], spec) for spec in self.inputs}
@@ -423,32 +368,14 @@ class TorchPolicy:
                 "expects one row per observation under every key. Fix: stack the same "
                 "observations under every key (stack_observations does)."
             )
-        return tree.map_structure(
+        inputs = tree.map_structure(
             lambda spec: torch.from_numpy(np.ascontiguousarray(arrays[spec.path])), self._expected
         )
-
-    @property
-    def scores(self) -> str:
-        """What the network returns: ``"q_values"`` (DQN) or ``"action_dist_inputs"`` (PPO)."""
-        return self.metadata["scores"]
-
-    def action_scores(self, observations: ObservationBatch) -> np.ndarray:
-        """The network's scores, shape ``(batch, num_actions)``: Q-values or action logits.
-
-        Raises:
-            ObservationError: As :meth:`network_inputs`.
-        """
-        inputs = self.network_inputs(observations)
         with torch.no_grad():
             return self.network(inputs).numpy()
 
     def q_values(self, observations: ObservationBatch) -> np.ndarray:
-        """Q-values of shape ``(batch, num_actions)`` for a batch of dict observations.
-
-        Raises:
-            ObservationError: As :meth:`network_inputs`.
-            ValueError: If the policy was exported from a PPO module, which has no Q-values.
-        """
+        """Q-values of shape ``(batch, num_actions)``; a PPO policy has none (ValueError)."""
         if self.scores != SCORES_Q_VALUES:
             raise ValueError(
                 f"This policy returns {self.scores} (it was exported from a PPO module), not "
@@ -458,21 +385,11 @@ class TorchPolicy:
         return self.action_scores(observations)
 
     def __call__(self, observations: ObservationBatch) -> np.ndarray:
-        """Greedy actions, one per row of the batch.
-
-        Raises:
-            ObservationError: As :meth:`network_inputs`.
-        """
+        """Greedy actions, one per row of the batch."""
         return self.action_scores(observations).argmax(axis=-1)
 
     def act(self, observation: Mapping[str, Any]) -> int:
-        """The greedy action for one (unbatched) dict observation, as ``env.step`` takes it.
-
-        Raises:
-            ObservationError: If it is not a dict, lacks or adds a key, or a key's value is
-                not the shape of one observation (a batch passed here included), or as
-                :meth:`network_inputs` for the batch of one it makes.
-        """
+        """The greedy action for one (unbatched) dict observation, as ``env.step`` takes it."""
         leaves = _gather(observation, self._expected, root="observation")
         batch: dict[tuple[str, ...], np.ndarray] = {}
         for spec in self.inputs:
@@ -497,8 +414,7 @@ def load_policy(path: str | Path) -> TorchPolicy:
 
     Raises:
         FileNotFoundError: If there is no such file.
-        ValueError: If the file is not a policy exported by this course, is corrupt, or was
-            written by an older version of the course.
+        ValueError: If the file is not a course policy, is corrupt, or is of an older format.
     """
     path = Path(path)
     if not path.is_file():
@@ -538,14 +454,7 @@ def load_policy(path: str | Path) -> TorchPolicy:
 
 @dataclasses.dataclass(frozen=True)
 class Latency:
-    """Time per call of a policy on batches of one size.
-
-    Attributes:
-        batch_size: Observations per call.
-        median_us: Median microseconds per call.
-        p90_us: 90th percentile of microseconds per call.
-        calls: Timed calls.
-    """
+    """Microseconds per call of a policy on batches of ``batch_size`` observations."""
 
     batch_size: int
     median_us: float
@@ -565,14 +474,10 @@ def measure_latency(
     calls: int = 200,
     warmup: int = 20,
 ) -> Latency:
-    """Times ``policy(observations)`` call by call (after ``warmup`` untimed calls), with
-    ``timeit.repeat`` (which turns the garbage collector off while it times).
+    """Times ``policy(observations)`` call by call, after ``warmup`` untimed calls.
 
-    The median is reported, not the mean: on a shared machine a few calls are slowed by
-    other work, and the median is what a typical call costs.
-
-    Raises:
-        ValueError: If ``calls`` is not positive or ``warmup`` is negative.
+    ``timeit.repeat`` turns the garbage collector off while it times. The median is reported,
+    not the mean: on a shared machine a few calls are slowed by other work.
     """
     if calls < 1 or warmup < 0:
         raise ValueError(f"calls must be >= 1 and warmup >= 0, got {calls} and {warmup}.")

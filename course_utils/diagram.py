@@ -50,8 +50,7 @@ class Stage:
         name: The stage's title, e.g. ``"cart branch"``.
         layers: One line per layer, e.g. ``("Linear 2→32, ReLU",)``.
         params: Trainable parameters of the stage.
-        kind: ``"input"``, ``"branch"``, ``"concat"``, ``"encoder"``, ``"trunk"``,
-            ``"head"`` or ``"output"``.
+        kind: A key of :data:`COLOURS`.
     """
 
     name: str
@@ -64,14 +63,9 @@ class Stage:
 class NetworkDescription:
     """The stages of a DQN RLModule, in the order data flows through them.
 
-    Attributes:
-        inputs: One stage per observation key (or one for a flat observation).
-        branches: One stage per key for a dict encoder, in the inputs' order; empty for a
-            flat encoder.
-        concat: The concatenation of the branch outputs; None for a flat encoder.
-        encoder: The trunk after the concatenation, or the whole MLP of a flat encoder.
-        heads: The advantage and value heads (dueling) or the single Q head.
-        output: How the heads combine into Q-values.
+    A flat encoder has one input, no branches, no ``concat``, and its whole MLP as
+    ``encoder``; a dict encoder has one input and one branch per key and its trunk as
+    ``encoder``. ``heads`` are the advantage and value heads (dueling) or the single Q head.
     """
 
     inputs: tuple[Stage, ...]
@@ -167,15 +161,11 @@ def describe_network(rl_module: DefaultDQNRLModule) -> NetworkDescription:
     """Lists the stages of a DQN RLModule, e.g. ``algo.get_module()``.
 
     Notebook 03 prints them with their parameter counts, and its checkers compare two
-    modules by them; :func:`draw_network_diagram` draws them.
-
-    Args:
-        rl_module: RLlib's DQN module (``DefaultDQNTorchRLModule``), with the course's
-            :class:`DictEncoder` (built by :class:`DictDQNCatalog`) or with RLlib's own
-            encoder of a flat observation.
+    modules by them; :func:`draw_network_diagram` draws them. The encoder is the course's
+    :class:`DictEncoder` or RLlib's own encoder of a flat observation.
 
     Raises:
-        TypeError: If ``rl_module`` is not a DQN RLModule.
+        TypeError: If ``rl_module`` is not a DQN RLModule (``DefaultDQNTorchRLModule``).
     """
     if not isinstance(rl_module, DefaultDQNRLModule):
         raise TypeError(
@@ -239,19 +229,11 @@ def _box_text(stage: Stage) -> str:
 
 
 def draw_network_diagram(rl_module: nn.Module, *, title: str | None = None) -> Figure:
-    """Draws a DQN RLModule as boxes (stages, layers, parameter counts) joined by arrows.
+    """Draws a DQN RLModule (see :func:`describe_network`) as boxes joined by arrows.
 
-    Notebook 03 draws the dict model and the flattened baseline with it.
-
-    Args:
-        rl_module: A DQN RLModule, see :func:`describe_network`.
-        title: Figure title; by default the module's class and its parameter count.
-
-    Returns:
-        The figure (closed in pyplot: make it the last line of a cell, or ``display`` it).
-
-    Raises:
-        TypeError: If ``rl_module`` is not a DQN RLModule.
+    Notebook 03 draws the dict model and the flattened baseline with it. The default title
+    is the module's class and its parameter count. The figure is closed in pyplot: make it
+    the last line of a cell, or ``display`` it.
     """
     description = describe_network(rl_module)
     columns: list[tuple[Stage, ...]] = [description.inputs]

@@ -37,9 +37,7 @@ def pinned_requirements() -> dict[str, str]:
 
     Read from the installed distribution's metadata (pyproject.toml's ``dependencies``); the
     ``dev`` extra (pytest, ruff, nbval) is left out: it is not needed to follow the course.
-
-    Raises:
-        RuntimeError: If the course is not installed (run ``make lab`` or ``make test``).
+    Raises RuntimeError if the course is not installed.
     """
     try:
         requirements = metadata.requires(DISTRIBUTION) or []

@@ -26,14 +26,11 @@ RLlib's ``calculate_rr_weights`` rounds the replay ratio to whole sample and upd
 and divides by ``num_env_runners + 1``; here the ratio is counted on the env steps actually
 sampled, so ``training_intensity`` means the same with any number of env runners.
 
-Use it by giving ``DQNConfig`` the class: ``DQNConfig(algo_class=CourseDQN)``; the buffer
-takes ``replay_buffer_config``'s ``capacity``, ``alpha`` and ``beta``, and is prioritised
-when its ``type`` names a prioritised buffer (as for RLlib's own). The course's DQN
-(``course_utils.training``, notebooks 04-07) trains with it.
-
-It overrides and calls private RLlib names, listed in :mod:`course_utils.rllib_internals`;
-importing this module therefore refuses an RLlib other than the pinned one
-(:func:`~course_utils.rllib_internals.require_pinned_rllib`).
+Use it as ``DQNConfig(algo_class=CourseDQN)``: the buffer takes ``replay_buffer_config``'s
+``capacity``, ``alpha`` and ``beta``, and is prioritised when its ``type`` names a
+prioritised buffer. The course's DQN (``course_utils.training``, notebooks 04-07) trains
+with it. It uses private RLlib names (:mod:`course_utils.rllib_internals`), so importing
+this module refuses an RLlib other than the pinned one.
 """
 
 from __future__ import annotations
@@ -82,10 +79,9 @@ REPLAYED_TRANSITIONS_LIFETIME = "num_transitions_replayed_lifetime"
 class CourseDQN(DQN):
     """DQN whose replay is the course's :class:`~course_utils.replay.DictReplayBuffer`.
 
-    Needs a running Ray, like every RLlib algorithm. The buffer is ``self.local_replay_buffer``
-    (where RLlib's DQN keeps its own), seeded from ``config.seed``, and is saved in
-    checkpoints: an algorithm restored with ``Algorithm.from_checkpoint`` continues with
-    the same transitions and the same sampling generator.
+    The buffer is ``self.local_replay_buffer`` (where RLlib's DQN keeps its own), seeded from
+    ``config.seed``, and is saved in checkpoints: an algorithm restored with
+    ``Algorithm.from_checkpoint`` continues with the same transitions and sampling generator.
     """
 
     @override(Algorithm)

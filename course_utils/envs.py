@@ -77,7 +77,7 @@ POLE_ANGLE_LIMIT = 2 * POLE_ANGLE_THRESHOLD
 
 
 def dict_observation_space() -> spaces.Dict:
-    """Returns the observation space of :class:`CartPoleWithDict`: two float32 Boxes.
+    """The observation space of :class:`CartPoleWithDict`: two float32 Boxes.
 
     Example:
         >>> space = dict_observation_space()
@@ -103,11 +103,10 @@ def dict_observation_space() -> spaces.Dict:
 def to_dict_observation(state: np.ndarray) -> dict[str, np.ndarray]:
     """Splits CartPole's flat ``[x, x_dot, theta, theta_dot]`` into the course's dict.
 
-    The two entries are slices, i.e. views of one float32 array, not copies. That is safe for
-    what :class:`CartPoleWithDict` passes in: ``CartPoleEnv`` returns a new float32 array from
-    every ``reset`` and ``step`` (``np.array(self.state, dtype=np.float32)``) and never writes
-    to it again, so an observation cannot change after it is returned. (Notebook 02 writes the
-    same function as ``split_state``.)
+    The two entries are views of one float32 array, not copies. That is safe for what
+    :class:`CartPoleWithDict` passes in: ``CartPoleEnv`` returns a new array from every
+    ``reset`` and ``step`` and never writes to it again. (Notebook 02 writes the same function
+    as ``split_state``.)
 
     Example:
         >>> to_dict_observation(np.array([1.0, 2.0, 3.0, 4.0]))["pole"]
@@ -171,21 +170,14 @@ class CartPoleWithDict(CartPoleEnv):
 
     ## Observation Space
 
-    ``Dict({"cart": Box(2,), "pole": Box(2,)})``, float32.
+    ``Dict({"cart": Box(2,), "pole": Box(2,)})``, float32:
 
-    ``"cart"``:
-
-    | Index | Observation    | Min  | Max |
-    |-------|----------------|------|-----|
-    | 0     | Cart position  | -4.8 | 4.8 |
-    | 1     | Cart velocity  | -Inf | Inf |
-
-    ``"pole"``:
-
-    | Index | Observation          | Min               | Max             |
-    |-------|----------------------|-------------------|-----------------|
-    | 0     | Pole angle (rad)     | ~ -0.418 (-24 deg) | ~ 0.418 (24 deg) |
-    | 1     | Pole angular velocity | -Inf             | Inf             |
+    | Key          | Observation           | Min                | Max              |
+    |--------------|-----------------------|--------------------|------------------|
+    | ``cart`` [0] | Cart position         | -4.8               | 4.8              |
+    | ``cart`` [1] | Cart velocity         | -Inf               | Inf              |
+    | ``pole`` [0] | Pole angle (rad)      | ~ -0.418 (-24 deg) | ~ 0.418 (24 deg) |
+    | ``pole`` [1] | Pole angular velocity | -Inf               | Inf              |
 
     The bounds say what the space may contain, not what an episode visits: the episode ends
     long before the cart or the pole reaches them.
@@ -228,11 +220,7 @@ class CartPoleWithDict(CartPoleEnv):
     """
 
     def __init__(self, config: Mapping[str, Any] | None = None, **kwargs: Any) -> None:
-        """Creates the environment.
-
-        Args:
-            config: An RLlib ``env_config`` (any mapping, an ``EnvContext`` included).
-            **kwargs: Gymnasium-style keyword arguments; they override ``config``.
+        """Creates the environment; ``kwargs`` override ``config`` (an ``EnvContext`` too).
 
         Raises:
             TypeError: If ``config`` is not a mapping.
@@ -267,19 +255,14 @@ class CartPoleWithDict(CartPoleEnv):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """Starts an episode; see the class docstring for the starting state."""
         state, info = super().reset(seed=seed, options=options)
         return self.observation(state), info
 
     def step(
         self, action: int | np.integer
     ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        """Pushes the cart; returns ``(observation, reward, terminated, truncated, info)``.
-
-        Raises:
-            ValueError: If ``action`` is not 0 or 1.
-            RuntimeError: If called before :meth:`reset`.
-        """
+        """Pushes the cart: a ``ValueError`` for an action other than 0 or 1, a
+        ``RuntimeError`` before :meth:`reset`."""
         if not self.action_space.contains(action):
             raise ValueError(
                 f"Invalid action {action!r} ({type(action).__name__}). "
@@ -295,34 +278,32 @@ class CartPoleWithDict(CartPoleEnv):
         return self.observation(state), reward, terminated, truncated, info
 
     def observation(self, state: np.ndarray) -> dict[str, Any]:
-        """The observation of CartPole's ``state``: :func:`to_dict_observation`.
-
-        The one method a subclass with another observation overrides (with its
-        ``observation_space``), as notebook 07's
-        :class:`~course_utils.camera_env.CartPoleWithCamera` does.
-        """
+        """The observation of CartPole's ``state``; a subclass with another observation
+        overrides it (and ``observation_space``), as notebook 07's camera CartPole does."""
         return to_dict_observation(state)
 
     def render(self) -> np.ndarray | None:
-        """Draws the current state as CartPoleEnv does, on machines without a screen too.
-
-        Returns:
-            An RGB frame of shape ``(400, 600, 3)`` for ``render_mode="rgb_array"``; ``None``
-            for ``"human"`` (drawn in a window) and for no render mode.
-        """
+        """Draws the current state as CartPoleEnv does, on machines without a screen too:
+        a ``(400, 600, 3)`` RGB frame for ``"rgb_array"``, else None."""
         headless_sdl_defaults()
         return super().render()
 
 
-def register_env() -> None:
-    """Registers :data:`ENV_ID` with Gymnasium; calling it again does nothing."""
-    if ENV_ID not in gym.registry:
+def register_gymnasium_id(env_id: str, env_class: type[gym.Env]) -> None:
+    """Registers a course env class with Gymnasium, with CartPole-v1's step limit and reward
+    threshold; calling it again does nothing."""
+    if env_id not in gym.registry:
         gym.register(
-            id=ENV_ID,
-            entry_point="course_utils.envs:CartPoleWithDict",
+            id=env_id,
+            entry_point=f"{env_class.__module__}:{env_class.__name__}",
             max_episode_steps=MAX_EPISODE_STEPS,
             reward_threshold=REWARD_THRESHOLD,
         )
+
+
+def register_env() -> None:
+    """Registers :data:`ENV_ID` with Gymnasium; calling it again does nothing."""
+    register_gymnasium_id(ENV_ID, CartPoleWithDict)
 
 
 def make_env(config: Mapping[str, Any] | None = None) -> gym.Env:

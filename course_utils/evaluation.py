@@ -1,16 +1,14 @@
 """Greedy evaluation: an RLlib module (or any batched policy) playing episodes, argmax only.
 
-An RLlib ``RLModule`` straight from training acts here as "a batch of dict observations in,
-actions out" (:func:`module_action_scores`, :func:`evaluate_module`), dict model or flattened
-baseline (the module's observation space says which), DQN (greedy: the action of the largest
-Q-value) or PPO (greedy: the action of the largest ``action_dist_inputs``, the logits of its
-categorical distribution). :func:`run_greedy_episodes` plays any such policy, an exported
-one from :mod:`course_utils.deployment` too; :class:`GreedyNetwork` is the module's scores as a
-plain ``nn.Module``, what :func:`course_utils.deployment.export_policy` writes.
+An RLlib module acts here as "a batch of dict observations in, actions out": dict model or
+flattened baseline (its observation space says which), DQN (the action of the largest
+Q-value) or PPO (of the largest ``action_dist_inputs``, its categorical logits).
+:func:`run_greedy_episodes` plays any such policy, an exported one too; :class:`GreedyNetwork`
+is what :func:`course_utils.deployment.export_policy` writes.
 
-Notebooks 03 to 08, the training loop and ``python -m course_utils evaluate`` use it. This
-module imports no Ray at the top (the RLlib conversions are imported inside the functions
-that run a module), so a deployed application never starts (or even imports) Ray.
+Notebooks 03 to 08, the training loop and ``python -m course_utils evaluate`` use it. Ray is
+imported only inside the functions that run an RLlib module, so a deployed application that
+imports this module never imports Ray.
 """
 
 from __future__ import annotations
@@ -46,16 +44,15 @@ class EvaluationResult:
     """Per episode, whether it ended by termination (True) or by the time limit (False)."""
 
     final_observations: tuple[dict[str, Any], ...]
-    """Per episode, its last observation (notebook 05 reads how the episode ended from it)."""
+    """Per episode, its last observation (:func:`course_utils.ablation.play` reads how the
+    episode ended from it)."""
 
     @property
     def mean_return(self) -> float:
-        """Mean return over the episodes."""
         return float(np.mean(self.returns))
 
     @property
     def std_return(self) -> float:
-        """Standard deviation of the returns."""
         return float(np.std(self.returns))
 
 
@@ -86,19 +83,9 @@ def run_greedy_episodes(
     """Plays ``episodes`` episodes side by side with one batched policy call per step.
 
     Episode ``i`` starts from ``reset(seed=seed + i, options=reset_options)``, so two
-    policies evaluated with the same seed face the same start states.
-
-    Args:
-        policy: The batched greedy policy: a batch of dict observations in, one action per
-            row out.
-        episodes: Number of episodes.
-        seed: Seed of the first episode's start state.
-        env_id: The Gymnasium id of the environment.
-        reset_options: Passed to every ``reset``, e.g. ``{"low": -0.2, "high": 0.2}`` for
-            CartPole start states drawn from [-0.2, 0.2] instead of [-0.05, 0.05].
-
-    Raises:
-        ValueError: If ``episodes`` is not a positive integer.
+    policies evaluated with the same seed face the same start states. ``reset_options``
+    ``{"low": -0.2, "high": 0.2}`` draws CartPole's start states from [-0.2, 0.2] instead of
+    [-0.05, 0.05].
     """
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}.")
@@ -132,12 +119,8 @@ def run_greedy_episodes(
 def takes_flat_observations(rl_module: nn.Module) -> bool:
     """Whether an RLlib module reads one flat vector (the flattened baseline), not a dict.
 
-    The module knows: RLlib builds it for the observation space its env-to-module connectors
-    produce, the env's ``Dict`` for the dict model and ``FlattenObservations``' ``Box`` for
-    the flattened baseline.
-
-    Raises:
-        ValueError: If the module has no observation space, so it cannot say what it reads.
+    RLlib builds the module for the space its env-to-module connectors produce: the env's
+    ``Dict``, or ``FlattenObservations``' ``Box``.
     """
     space = rl_module.observation_space
     if space is None:
@@ -150,12 +133,7 @@ def takes_flat_observations(rl_module: nn.Module) -> bool:
 
 
 def has_q_values(rl_module: nn.Module) -> bool:
-    """Whether an RLlib module is a Q-network (DQN's, with ``compute_q_values``).
-
-    Otherwise it is a policy module such as PPO's, whose ``forward_inference`` returns
-    ``action_dist_inputs``: for a ``Discrete`` action space, the logits of a categorical
-    distribution, whose largest entry is the most probable action.
-    """
+    """Whether an RLlib module is DQN's Q-network (else a policy module such as PPO's)."""
     return callable(getattr(rl_module, "compute_q_values", None))
 
 
@@ -169,12 +147,9 @@ SCORES_ACTION_DIST_INPUTS = "action_dist_inputs"
 class GreedyNetwork(nn.Module):
     """An RLlib module's action scores as a plain ``nn.Module``: dict in, one score per action.
 
-    The scores are DQN's Q-values (``compute_q_values``) or, for a policy module such as
-    PPO's, its ``action_dist_inputs`` from ``forward_inference``; the greedy action is their
-    argmax either way.
-
-    For the flattened baseline it also does what RLlib's ``FlattenObservations`` connector
-    does outside the module: the keys in sorted order (at every level of a nested dict),
+    The scores are DQN's Q-values or a policy module's ``action_dist_inputs``. For the
+    flattened baseline it also does what RLlib's ``FlattenObservations`` connector does
+    outside the module: the keys in sorted order (at every level of a nested dict),
     ``Discrete`` and ``MultiDiscrete`` keys one-hot encoded (as RLlib's ``one_hot``, from 0),
     every other key flattened, all as float32, concatenated.
     """
@@ -202,7 +177,6 @@ class GreedyNetwork(nn.Module):
                 self.flatteners.append(layer)
 
     def forward(self, observations: dict[str, Any]) -> torch.Tensor:
-        """Returns the action scores, shape ``(batch, num_actions)``."""
         inputs: Any = observations
         if self.flatten:
             parts = []
@@ -219,29 +193,17 @@ class GreedyNetwork(nn.Module):
         return self.rl_module.forward_inference({"obs": inputs})[SCORES_ACTION_DIST_INPUTS]
 
 
-def module_inputs(
+def _module_inputs(
     rl_module: nn.Module,
     observations: ObservationBatch,
     *,
     observation_space: gym.spaces.Dict | None = None,
 ) -> dict[str, Any]:
-    """A batch of dict observations as an RLlib module's input batch, converted as RLlib does.
+    """``{Columns.OBS: tensors}``, converted by the functions RLlib's connectors call.
 
-    A dict module gets the batch through RLlib's own NumPy-to-torch conversion (what its
-    ``NumpyToTensor`` connector piece calls): floats as float32, integers (a uint8 image, a
-    ``Discrete`` value) unchanged. A flattened baseline gets it flattened by the function
-    RLlib's ``FlattenObservations`` connector calls.
-
-    Args:
-        rl_module: An RLlib module (``algo.get_module()``), DQN's or PPO's.
-        observations: A batch of dict observations.
-        observation_space: The env's ``Dict`` space; needed only for a flattened module whose
-            dict has ``Discrete`` or ``MultiDiscrete`` keys, which the connector one-hot
-            encodes (without it they would be read as plain numbers).
-
-    Returns:
-        ``{Columns.OBS: tensors}``, the batch ``compute_q_values`` and ``forward_inference``
-        take.
+    A dict module gets RLlib's NumPy-to-torch conversion (``NumpyToTensor``); a flattened one
+    ``FlattenObservations``' flattening, which one-hot encodes ``Discrete`` and
+    ``MultiDiscrete`` keys only if given the env's ``observation_space``.
     """
     from ray.rllib.core.columns import Columns
     from ray.rllib.utils.numpy import flatten_inputs_to_1d_tensor
@@ -269,19 +231,11 @@ def module_q_values(
     *,
     observation_space: gym.spaces.Dict | None = None,
 ) -> np.ndarray:
-    """Q-values of an RLlib DQN module for a batch, its inputs converted as RLlib converts them.
-
-    Args:
-        rl_module: An RLlib DQN module (``algo.get_module()``).
-        observations: A batch of dict observations.
-        observation_space: As for :func:`module_inputs`.
-
-    Returns:
-        A numpy array of shape ``(batch, num_actions)``.
-    """
+    """Q-values ``(batch, num_actions)`` of an RLlib DQN module, its inputs converted as RLlib
+    converts them (``observation_space``: see :func:`_module_inputs`)."""
     from ray.rllib.algorithms.dqn.default_dqn_rl_module import QF_PREDS
 
-    batch = module_inputs(rl_module, observations, observation_space=observation_space)
+    batch = _module_inputs(rl_module, observations, observation_space=observation_space)
     with torch.no_grad():
         return rl_module.compute_q_values(batch)[QF_PREDS].numpy()
 
@@ -292,32 +246,22 @@ def module_action_scores(
     *,
     observation_space: gym.spaces.Dict | None = None,
 ) -> np.ndarray:
-    """The scores an RLlib module's greedy action maximises, one row per observation.
+    """The scores an RLlib module's greedy action maximises, ``(batch, num_actions)``.
 
-    DQN's Q-values (:func:`module_q_values`); for a policy module such as PPO's (notebook
-    08), the ``Columns.ACTION_DIST_INPUTS`` of ``forward_inference``, the logits of its
-    categorical action distribution.
-
-    Args:
-        rl_module: An RLlib DQN or PPO module (``algo.get_module()``).
-        observations: A batch of dict observations.
-        observation_space: As for :func:`module_inputs`.
-
-    Returns:
-        A numpy array of shape ``(batch, num_actions)``.
+    DQN's Q-values; for a policy module such as PPO's, the ``action_dist_inputs`` of
+    ``forward_inference``, the logits of its categorical action distribution.
     """
     from ray.rllib.core.columns import Columns
 
     if has_q_values(rl_module):
         return module_q_values(rl_module, observations, observation_space=observation_space)
-    batch = module_inputs(rl_module, observations, observation_space=observation_space)
+    batch = _module_inputs(rl_module, observations, observation_space=observation_space)
     with torch.no_grad():
         return rl_module.forward_inference(batch)[Columns.ACTION_DIST_INPUTS].numpy()
 
 
 def module_policy(rl_module: nn.Module) -> GreedyPolicy:
-    """The greedy policy of an RLlib module: argmax of its Q-values (DQN) or of its
-    ``action_dist_inputs`` (PPO), :func:`module_action_scores`."""
+    """The greedy policy of an RLlib module: the argmax of :func:`module_action_scores`."""
     return lambda observations: module_action_scores(rl_module, observations).argmax(axis=-1)
 
 

@@ -1,35 +1,24 @@
 """A DQN (or PPO) model that reads a dictionary observation without flattening it.
 
-RLlib (2.61, new API stack) builds DQN's network from a *Catalog*: an encoder that turns the
-observation into a latent vector, and Q heads on top. Its default catalog has an encoder for a
-1-D Box (an MLP) and a 3-D Box (a CNN) and raises for a ``Dict`` space; RLlib's built-in
-remedy is to flatten the dict with the ``FlattenObservations`` connector. This module keeps the
-dict instead:
+RLlib (2.61, new API stack) builds an algorithm's network from a *Catalog*: an encoder that
+turns the observation into a latent vector, and heads on top. Its default catalog has an
+encoder for a 1-D Box (an MLP) and a 3-D Box (a CNN) and raises for a ``Dict`` space; RLlib's
+built-in remedy is to flatten the dict with the ``FlattenObservations`` connector. This
+module keeps the dict instead:
 
     obs["cart"] -> branch MLP --\\
                                  concat -> trunk MLP -> latent -> DQN's Q heads
     obs["pole"] -> branch MLP --/
 
-- :func:`branch_config` picks each key's sub-network from that key's space: an MLP for a
-  vector, a CNN for an image, one-hot then an MLP for a category, a dict encoder of its own
-  for a nested ``Dict``; keys that RLlib hands over as integers (a uint8 image, a
-  ``Discrete``) are converted inside the branch (:class:`ConvertedInputEncoderConfig`).
-- :class:`DictEncoderConfig` / :class:`DictEncoder`: the branches plus the shared trunk.
-- :class:`DictEncoderCatalogMixin` / :func:`dict_encoder_catalog`: any RLlib catalog with the
-  dict encoder. :class:`DictDQNCatalog`: DQN's, whose own Q heads (dueling, distributional)
-  are untouched, and so is what is not the catalog's (double-Q in the loss, n-step returns
-  in replay, the target network in the module). :class:`DictPPOCatalog`: PPO's, whose
-  actor-critic encoder wraps the dict encoder (shared, or one copy each for actor and
-  critic: ``vf_share_layers``), with PPO's own policy and value heads.
-- :func:`configure_model`: one switch between this model and RLlib's flattened baseline
-  (the ``FlattenObservations`` connector plus RLlib's default MLP).
-- :func:`build_module_from_config` / :func:`module_of_config`: the RLModule an algorithm
-  built from a config would use, built the way RLlib builds it, without Ray.
+:func:`branch_config` picks each key's sub-network from its space; :class:`DictEncoder`
+runs the branches and the shared trunk; :class:`DictDQNCatalog` and :class:`DictPPOCatalog`
+(any catalog: :func:`dict_encoder_catalog`) put it in place of RLlib's default encoder and
+leave the heads and everything else to RLlib. :func:`configure_model` switches a config
+between this model and RLlib's flattened baseline; :func:`module_of_config` builds the
+RLModule a config would train, without Ray.
 
-:data:`DEFAULT_BRANCH_HIDDENS` and :data:`DEFAULT_TRUNK_HIDDENS` are the course's layer
-widths, wherever a caller gives none. Notebooks 03, 07 and 08 use this module; the training
-code (notebook 04's config) calls :func:`configure_model`. :mod:`course_utils.diagram`
-describes and draws a built module.
+Notebooks 03, 07 and 08 use this module; the training code (notebook 04's config) calls
+:func:`configure_model`. :mod:`course_utils.diagram` describes and draws a built module.
 """
 
 from __future__ import annotations
@@ -64,13 +53,12 @@ from course_utils.ray_session import quiet_rllib_notices
 from course_utils.replay import key_name
 
 DEFAULT_BRANCH_HIDDENS: tuple[int, ...] = (32,)
-"""Layer widths of each key's branch MLP when the model config gives none: 32 features per
-key (a group of nested keys mixes in a trunk this wide too)."""
+"""Layer widths of each key's branch MLP when the model config gives none (a group of nested
+keys mixes in a trunk this wide too)."""
 
 DEFAULT_TRUNK_HIDDENS: tuple[int, ...] = (256,)
-"""Layer widths of the shared trunk after the concatenation when the model config gives none;
-the last is the latent size the heads see. The course's DQN trains with these widths
-(``DQNSettings``' defaults are these two names)."""
+"""Layer widths of the shared trunk when the model config gives none; the last is the latent
+size the heads see. ``DQNSettings``' defaults are these two names."""
 
 DICT_ENCODER_KEYS = ("branch_hiddens", "branch_activation", "trunk_hiddens", "trunk_activation")
 """The model-config keys the dict encoder reads beyond RLlib's own ``DefaultModelConfig`` keys
@@ -93,12 +81,9 @@ class OneHot:
     """Categorical values as one-hot vectors: one block per component, concatenated.
 
     ``Discrete(n, start)`` is one component (``sizes=(n,)``); ``MultiDiscrete(nvec, start)``
-    one per entry of ``nvec``. A value outside ``start .. start + size - 1`` gives an all-zero
-    block (the exported policy refuses such values before they get here).
-
-    Attributes:
-        sizes: Number of categories of each component.
-        starts: Smallest value of each component (gymnasium's ``start``).
+    one per entry of ``nvec``; ``starts`` are gymnasium's ``start``. A value outside
+    ``start .. start + size - 1`` gives an all-zero block (the exported policy refuses such
+    values before they get here).
     """
 
     sizes: tuple[int, ...]
@@ -110,25 +95,22 @@ class OneHot:
         return sum(self.sizes)
 
     def build(self) -> OneHotLayer:
-        """The layer that does the encoding."""
         return OneHotLayer(self)
 
 
 @dataclasses.dataclass(frozen=True)
 class ToFloat:
-    """A cast to float32, optionally mapping ``[low, high]`` onto ``[0, 1]`` and flattening.
+    """A cast to float32, optionally mapping ``value_range`` onto ``[0, 1]`` and flattening.
 
-    Attributes:
-        value_range: ``(low, high)`` of the raw values, mapped onto ``[0, 1]`` (an integer
-            image's bounds, ``(0, 255)`` for uint8 pixels); None: the values are kept.
-        flatten: Whether to flatten each row to one vector (a scalar or a MultiBinary grid).
+    ``value_range`` is ``(low, high)`` of the raw values (an integer image's bounds,
+    ``(0, 255)`` for uint8 pixels); None keeps the values. ``flatten`` makes each row one
+    vector (a scalar or a MultiBinary grid).
     """
 
     value_range: tuple[float, float] | None = None
     flatten: bool = False
 
     def build(self) -> ToFloatLayer:
-        """The layer that does the conversion."""
         return ToFloatLayer(self)
 
 
@@ -189,13 +171,9 @@ class ConvertedInputEncoderConfig(ModelConfig):
 
     RLlib hands the module each key in the dtype the environment produced (a uint8 image as
     uint8, a ``Discrete`` as int64), while its MLP and CNN encoders compute in float32. The
-    conversion is part of the branch, so the RLModule and the exported policy (the same
-    network) read identical values.
-
-    Attributes:
-        conversion: :class:`OneHot` or :class:`ToFloat`.
-        encoder: The RLlib encoder config (an ``MLPEncoderConfig`` or ``CNNEncoderConfig``)
-            sized for the converted values.
+    conversion (:class:`OneHot` or :class:`ToFloat`) is part of the branch, so the RLModule
+    and the exported policy (the same network) read identical values. ``encoder`` is an
+    ``MLPEncoderConfig`` or ``CNNEncoderConfig`` sized for the converted values.
     """
 
     conversion: OneHot | ToFloat = dataclasses.field(default_factory=ToFloat)
@@ -204,12 +182,10 @@ class ConvertedInputEncoderConfig(ModelConfig):
     @property
     @override(ModelConfig)
     def output_dims(self) -> tuple[int, ...]:
-        """The wrapped encoder's output size."""
         return self.encoder.output_dims
 
     @override(ModelConfig)
     def build(self, framework: str = "torch") -> ConvertedInputEncoder:
-        """Builds the conversion layer and the wrapped encoder."""
         if framework != "torch":
             raise ValueError(f"The course's branches are PyTorch; got framework={framework!r}.")
         return ConvertedInputEncoder(self)
@@ -234,14 +210,9 @@ def default_conv_filters(image_shape: Sequence[int]) -> list[list[int]]:
 
     RLlib's own defaults (``get_filter_config`` in ``ray/rllib/models/utils.py``) exist for
     10, 42, 64, 84 and 96 px square images only and raise for others, e.g. 32 or 48 px.
-
-    Args:
-        image_shape: ``(height, width, channels)``.
-
-    Returns:
-        ``[out_channels, kernel, stride]`` triples: a 5x5 layer with 16 channels, then 3x3
-        layers with 32 channels, all stride 2, until the image is at most 4 px on each side
-        (32 px: 3 layers, 4x4x32 = 512 features out; 48 px: 4 layers, 3x3x32 = 288).
+    Returns ``[out_channels, kernel, stride]`` triples: a 5x5 layer with 16 channels, then
+    3x3 layers with 32 channels, all stride 2, until the image is at most 4 px on each side
+    (32 px: 3 layers, 4x4x32 = 512 features out; 48 px: 4 layers, 3x3x32 = 288).
 
     Example:
         >>> default_conv_filters((32, 32, 1))
@@ -290,13 +261,12 @@ def _image_config(
         cnn_filter_specifiers=model_config.get("conv_filters") or default_conv_filters(space.shape),
         cnn_activation=model_config.get("conv_activation", "relu"),
     )
-    if np.issubdtype(space.dtype, np.floating):
-        if space.dtype == np.float32:
-            return cnn
-        return ConvertedInputEncoderConfig(
-            input_dims=space.shape, conversion=ToFloat(), encoder=cnn
-        )
-    value_range = (float(space.low.min()), float(space.high.max()))
+    if space.dtype == np.float32:
+        return cnn
+    # Another float dtype is only cast; an integer image's bounds are mapped onto [0, 1].
+    value_range = None
+    if not np.issubdtype(space.dtype, np.floating):
+        value_range = (float(space.low.min()), float(space.high.max()))
     return ConvertedInputEncoderConfig(
         input_dims=space.shape, conversion=ToFloat(value_range=value_range), encoder=cnn
     )
@@ -398,14 +368,8 @@ def branch_config(key: str, space: gym.Space, model_config: Mapping[str, Any]) -
                                       has the branch widths
     ================================  ===================================================
 
-    Args:
-        key: The observation key, named in errors.
-        space: That key's sub-space of the ``Dict`` observation space.
-        model_config: The model config; reads ``branch_hiddens``, ``branch_activation`` and,
-            for images, ``conv_filters`` and ``conv_activation``.
-
-    Returns:
-        The branch's encoder config; its ``output_dims`` is the branch's feature size.
+    ``model_config`` gives ``branch_hiddens``, ``branch_activation`` and, for images,
+    ``conv_filters`` and ``conv_activation``.
 
     Raises:
         ValueError: For any other space (e.g. a 2-D Box, ``Tuple``, ``Text``, ``Graph``,
@@ -434,7 +398,6 @@ class DictEncoderConfig(ModelConfig):
         branch_configs: One RLlib encoder config per observation key, in the space's key order.
         trunk_hidden_dims: Widths of the trunk's layers after the concatenation; the last one
             is the latent size the Q heads see. Empty: the concatenation is the latent.
-        trunk_activation: Activation of every trunk layer.
     """
 
     branch_configs: dict[str, ModelConfig] = dataclasses.field(default_factory=dict)
@@ -528,12 +491,8 @@ def dict_encoder_config(
     """Builds the :class:`DictEncoderConfig` for a ``Dict`` observation space.
 
     What a catalog's ``_get_encoder_config`` returns (:class:`DictDQNCatalog`, and the
-    learner's catalog in notebook 03's Exercise 3.3).
-
-    Args:
-        observation_space: A ``spaces.Dict`` whose values :func:`branch_config` supports.
-        model_config: Reads ``branch_hiddens``, ``branch_activation``, ``trunk_hiddens``,
-            ``trunk_activation`` (and ``conv_filters`` for image keys).
+    learner's catalog in notebook 03's Exercise 3.3). Besides :func:`branch_config`'s keys,
+    ``model_config`` gives ``trunk_hiddens`` and ``trunk_activation``.
 
     Raises:
         ValueError: If the space is not a ``Dict``, is empty, or holds an unsupported key.
@@ -588,19 +547,8 @@ def dict_encoder_catalog(base_catalog_class: type[Catalog]) -> type[Catalog]:
     mixin): a checkpoint records the catalog by its import path, and a class made here for
     another catalog has none, so write such a class out the same way before checkpointing.
 
-    Args:
-        base_catalog_class: An RLlib catalog, e.g. ``PPOCatalog`` or ``DQNCatalog``.
-
     Raises:
-        TypeError: If it is not a subclass of RLlib's ``Catalog``.
-
-    Example:
-        >>> from course_utils.envs import dict_observation_space
-        >>> catalog = dict_encoder_catalog(PPOCatalog)(
-        ...     dict_observation_space(), spaces.Discrete(2), {"trunk_hiddens": [32]}
-        ... )
-        >>> type(catalog.actor_critic_encoder_config.base_encoder_config).__name__
-        'DictEncoderConfig'
+        TypeError: If ``base_catalog_class`` is not a subclass of RLlib's ``Catalog``.
     """
     if not (isinstance(base_catalog_class, type) and issubclass(base_catalog_class, Catalog)):
         raise TypeError(
@@ -697,11 +645,8 @@ def _check_flattenable(space: gym.Space, path: tuple[str, ...] = ()) -> None:
 
 
 def dict_catalog_for(config: AlgorithmConfig) -> type[Catalog]:
-    """The course's dict-encoder catalog for a config's algorithm: DQN's or PPO's.
-
-    Raises:
-        TypeError: For another algorithm's config, with how to make its catalog.
-    """
+    """The course's dict-encoder catalog for a config's algorithm (a ``TypeError`` for one
+    that is neither DQN nor PPO)."""
     for config_class, catalog_class in DICT_CATALOGS.items():
         if isinstance(config, config_class):
             return catalog_class
@@ -734,26 +679,19 @@ def configure_model(
     (``len(keys) * width``) and its later layers are the trunk.
 
     Args:
-        config: A ``DQNConfig`` or ``PPOConfig`` (changed and returned).
+        config: A ``DQNConfig`` or ``PPOConfig``, changed and returned (for chaining).
         observation_space: The env's ``Dict`` observation space (sizes the flat MLP).
-        flatten: ``False``: the per-key :class:`DictEncoder`. ``True``: RLlib's own way, the
-            ``FlattenObservations`` connector plus RLlib's default MLP encoder (it one-hot
-            encodes ``Discrete`` and ``MultiDiscrete`` keys and flattens the others as they
-            are, an image's pixels unscaled).
-        branch_hiddens: Layer widths of each key's branch MLP.
-        trunk_hiddens: Layer widths of the shared trunk after the concatenation.
+        flatten: ``True``: RLlib's own way, the ``FlattenObservations`` connector plus
+            RLlib's default MLP encoder (it one-hot encodes ``Discrete`` and
+            ``MultiDiscrete`` keys and flattens the others as they are, an image's pixels
+            unscaled).
         head_hiddens: Hidden widths of the heads (DQN's Q and value heads, PPO's policy and
             value heads); empty: one linear layer.
-        activation: Activation of every hidden layer.
         vf_share_layers: PPO only: whether the actor and the critic share one encoder
             (:class:`DictPPOCatalog`). None: not set, so PPO's default for a model-config
             dict applies (False) and a DQN config gets no such key.
         catalog_class: The catalog of the dict model; None: :func:`dict_catalog_for` the
-            config (:class:`DictDQNCatalog` or :class:`DictPPOCatalog`). Another
-            algorithm's: ``dict_encoder_catalog(ItsCatalog)``.
-
-    Returns:
-        The same config, for chaining.
+            config. Another algorithm's: ``dict_encoder_catalog(ItsCatalog)``.
 
     Raises:
         ValueError: If a key is one the dict encoder cannot encode, or, for ``flatten=True``,
@@ -800,15 +738,8 @@ def rl_module_spaces(
 
     RLlib's env runner builds the config's env-to-module connector pipeline and reports the
     pipeline's output observation space: the env's ``Dict`` for the dict model, the
-    ``FlattenObservations`` connector's ``Box`` for the flattened baseline.
-
-    Args:
-        config: The algorithm config.
-        env: An environment of the config's env (only its spaces are read).
-
-    Returns:
-        ``{DEFAULT_MODULE_ID: (observation_space, action_space)}``, the ``spaces`` argument of
-        ``config.get_rl_module_spec``.
+    ``FlattenObservations`` connector's ``Box`` for the flattened baseline. Only ``env``'s
+    spaces are read. The result is the ``spaces`` argument of ``config.get_rl_module_spec``.
     """
     pipeline = config.build_env_to_module_connector(env=env)
     return {DEFAULT_MODULE_ID: (pipeline.observation_space, env.action_space)}
@@ -821,10 +752,6 @@ def build_module_from_config(config: AlgorithmConfig, env: gym.Env) -> RLModule:
     ``config.get_rl_module_spec(spaces=...)``, which fills in the module class, the catalog
     and the model config the config sets, then ``build()``. Notebook 03 does these steps in
     plain view, and its checker of the ``config.rl_module(...)`` exercise calls this.
-
-    Args:
-        config: The algorithm config.
-        env: An environment of the config's env (only its spaces are read).
 
     Example:
         >>> from ray.rllib.algorithms.dqn import DQNConfig

@@ -3,19 +3,16 @@
 Notebooks 02 (signals) and 04 to 08 (learning curves and comparisons) draw with it, and
 ``python -m course_utils train`` saves its learning curve.
 
-Every function returns a matplotlib ``Figure`` and never calls ``plt.show()``. In a notebook,
-make the call the last line of a cell (or pass the figure to ``IPython.display.display``) and
-the figure appears once; ``fig.savefig(path)`` writes it to a file anywhere. The figures are
-closed in pyplot as soon as they are drawn, so they are not shown a second time at the end of
-the cell, and a live learning curve redrawn every iteration does not pile up open figures.
+Every function returns a matplotlib ``Figure`` and never calls ``plt.show()``: make the call
+the last line of a cell and the figure appears once, or ``fig.savefig(path)``. The figures
+are closed in pyplot as soon as they are drawn, so they are not shown a second time at the
+end of the cell, and a live curve redrawn every iteration does not pile up open figures. No
+backend is chosen here: Jupyter draws inline, and without a screen matplotlib falls back to
+``Agg`` by itself.
 
-No backend is chosen here: in a Jupyter kernel matplotlib draws inline, and elsewhere without
-a screen it falls back to ``Agg`` by itself, so scripts and CI need no display.
-
-A history is what :func:`course_utils.run.train_loop` (``training.train``, ``ppo.train_ppo``)
-returns as ``result.history``: a DataFrame with one row per training iteration
-(``env_steps``, ``episode_return_mean``, ``eval_return_mean``, ...), NaN where an iteration
-has no value (no evaluation, say).
+A history is what :func:`course_utils.run.train_loop` returns as ``result.history``: one row
+per training iteration (``env_steps``, ``episode_return_mean``, ``eval_return_mean``, ...),
+NaN where an iteration has no value (no evaluation, say).
 """
 
 from __future__ import annotations
@@ -38,9 +35,7 @@ if TYPE_CHECKING:
 MAX_SIGNALS_PER_KEY = 8
 """More numbers than this under one key (an image, say) would give a wall of tiny plots."""
 
-TARGET_LINE_LABEL = "target"
 EVALUATION_LABEL = "greedy evaluation"
-THRESHOLD_LABEL = "episode ends"
 LIVE_CURVE_PLACEHOLDER = "*The learning curve appears after the first iteration.*"
 """What a :class:`LiveCurve` shows in a notebook until the first iteration has finished."""
 
@@ -65,26 +60,10 @@ def plot_learning_curve(
 ) -> Figure:
     """Plots one run's training return against ``x``, with evaluations and the target.
 
-    Args:
-        history: The run's history, one row per training iteration, e.g. ``train(...).history``.
-        x: Column for the horizontal axis.
-        y: Column of the training return, drawn as a line; rows where it is NaN (no episode
-            finished yet) are skipped.
-        target: Return that counts as solved, drawn as a dashed line (by default the course
-            envs' :data:`~course_utils.envs.REWARD_THRESHOLD`); ``None`` for none.
-        eval_column: Column of greedy evaluation returns, NaN in iterations without an
-            evaluation, drawn as points. Nothing is drawn when the column is missing or has no
-            values; ``None`` to leave evaluations out.
-        ax: Axes to draw on, e.g. one of several subplots; by default a new figure.
-        title: Title of the axes; ``None`` for none.
-
-    Returns:
-        The figure that holds the plot.
-
-    Raises:
-        TypeError: If ``history`` is not a DataFrame.
-        ValueError: If ``history`` is empty or lacks ``x`` or ``y``; the message lists the
-            columns it has.
+    The training return ``y`` is a line (NaN rows skipped), the greedy evaluations of
+    ``eval_column`` are points (none when that column is missing or empty), ``target`` is a
+    dashed line; ``None`` for ``target``, ``eval_column`` or ``title`` leaves it out. Pass
+    ``ax`` to draw on one of several subplots.
     """
     frame = _checked_history(history, [x, y])
     figure, ax = _figure_and_axes(ax, figsize=(7.0, 4.0))
@@ -115,28 +94,13 @@ def plot_comparison(
 ) -> Figure:
     """Compares setups trained with several seeds: per label, the median run and its spread.
 
-    Each label's runs (one history per seed) are interpolated onto one grid of ``x`` values:
-    all ``x`` values of that label's runs, from where the last run starts. A run that stopped
-    early (it solved and ``train`` ended it, or its budget was smaller) keeps its last value to
-    the end of the grid, as its final policy does. Per label the plot shows the median over
-    the runs as a line and the interquartile range (25th to 75th percentile, the middle half
-    of the runs) as a band; one outlying seed moves neither.
-
-    Args:
-        histories: Label to that setup's histories, e.g.
-            ``{"dict": [run.history for run in dict_runs], "flattened": [...]}``.
-        x: Column for the horizontal axis.
-        y: Column to compare; rows where it is NaN (iterations without an evaluation) are
-            skipped.
-        target: Return that counts as solved, drawn as a dashed line; ``None`` for none.
-
-    Returns:
-        The figure that holds the plot.
-
-    Raises:
-        TypeError: If a label's runs are not a list of DataFrames.
-        ValueError: If ``histories`` or a label's runs are empty, or a history lacks ``x`` or
-            ``y`` or has no numbers in them; the message names the label and the columns.
+    ``histories`` maps a label to that setup's histories, one per seed, e.g.
+    ``{"dict": [run.history for run in dict_runs], "flattened": [...]}``. Each label's runs are
+    interpolated onto one grid of ``x`` values: all ``x`` values of that label's runs, from
+    where the last run starts (NaN rows skipped). A run that stopped early (it solved, or its
+    budget was smaller) keeps its last value to the end of the grid, as its final policy does.
+    Per label the plot shows the median over the runs as a line and the interquartile range
+    (the middle half of the runs) as a band; one outlying seed moves neither.
     """
     if not histories:
         raise ValueError(
@@ -173,24 +137,10 @@ class LiveCurve:
 
     In a Jupyter kernel the output appears where the ``LiveCurve`` is created, with a
     placeholder until the first iteration. Elsewhere (a script, a terminal) nothing is shown;
-    the latest figure is kept in :attr:`figure`, e.g. to save it.
-
-    Attributes:
-        target: Return that counts as solved, drawn as a dashed line; ``None`` for none.
-        every_s: Least number of seconds between two redraws.
-        figure: The latest figure drawn, ``None`` before the first.
+    the latest figure is kept in :attr:`figure` (``None`` before the first), e.g. to save it.
     """
 
     def __init__(self, *, target: float | None = None, every_s: float = 3.0) -> None:
-        """Creates the curve and, in a Jupyter kernel, its output with a placeholder.
-
-        Args:
-            target: Return that counts as solved, drawn as a dashed line; ``None`` for none.
-            every_s: Least number of seconds between two redraws, at least 0.
-
-        Raises:
-            ValueError: If ``every_s`` is negative.
-        """
         if not every_s >= 0:
             raise ValueError(f"every_s must be a number of seconds >= 0, got {every_s!r}.")
         self.target = target
@@ -205,12 +155,7 @@ class LiveCurve:
             self.update(history)
 
     def update(self, history: pd.DataFrame) -> None:
-        """Redraws with ``history`` now, e.g. once more with the full history after training.
-
-        Raises:
-            TypeError: If ``history`` is not a DataFrame.
-            ValueError: If ``history`` is empty or lacks the plotted columns.
-        """
+        """Redraws with ``history`` now, e.g. once more with the full history after training."""
         self.figure = plot_learning_curve(history, target=self.target)
         if self._handle is not None:
             self._handle.update(self.figure)
@@ -233,10 +178,8 @@ def plot_signals(
     above ``obs["pole"][0]``, ``obs["pole"][1]``. Dashed lines mark where the episode ends.
 
     Args:
-        observations: The observations of one episode in order, e.g.
-            ``record_episode(...).observations``.
-        dt: Seconds between observations (0.02 for CartPole) for a time axis in seconds;
-            ``None`` to count steps instead.
+        observations: One episode's, e.g. ``record_episode(...).observations``.
+        dt: Seconds between observations (0.02 for CartPole); ``None`` counts steps instead.
         labels: Y-axis labels by key, one per index, e.g. ``{"cart": ["x [m]", "v [m/s]"]}``;
             they override :data:`course_utils.envs.SIGNAL_LABELS`. Other signals are
             labelled ``key[index]``.
@@ -244,15 +187,6 @@ def plot_signals(
             minus the value. By default :data:`course_utils.envs.TERMINATION_THRESHOLDS`;
             ``{}`` draws none.
         keys: Keys to plot, in this order; by default all keys of the first observation.
-        title: Title of the figure; ``None`` for none.
-
-    Returns:
-        The figure, with one axes per plotted number.
-
-    Raises:
-        ValueError: If ``observations`` is empty or not dicts of one structure, a key holds
-            more than :data:`MAX_SIGNALS_PER_KEY` numbers, ``labels`` or ``thresholds`` has
-            the wrong length for a key, or ``dt`` is not positive.
     """
     if len(observations) == 0:
         raise ValueError(
@@ -306,7 +240,7 @@ def plot_signals(
             limit = key_limits[column]
             if limit is not None:
                 style = {"linestyle": "--", "color": "C3", "linewidth": 1}
-                ax.axhline(limit, label=f"{THRESHOLD_LABEL} (±{limit:.4g})", **style)
+                ax.axhline(limit, label=f"episode ends (±{limit:.4g})", **style)
                 ax.axhline(-limit, **style)
                 ax.legend(loc="upper left", fontsize="small")
 
@@ -325,10 +259,8 @@ def plot_signals(
 
 
 def _notebook_output(placeholder: str) -> DisplayHandle | None:
-    """Displays ``placeholder`` (Markdown) in a Jupyter kernel; returns the handle to replace it.
-
-    Returns ``None`` outside a kernel: a script or a terminal IPython has no output to update.
-    """
+    """Displays ``placeholder`` (Markdown) in a Jupyter kernel; the handle to replace it, or
+    ``None`` outside a kernel (a script or a terminal IPython has no output to update)."""
     # Imported here, not at the top, so that scripts and Ray workers never load IPython.
     from IPython import get_ipython
     from IPython.display import Markdown, display
@@ -341,7 +273,7 @@ def _notebook_output(placeholder: str) -> DisplayHandle | None:
 def _checked_history(
     history: Any, columns: Sequence[str], label: str | None = None
 ) -> pd.DataFrame:
-    """Returns ``history`` if it is a non-empty DataFrame with ``columns``, else raises."""
+    """``history`` if it is a non-empty DataFrame with ``columns``, else an error naming them."""
     where = "The history" if label is None else f"A history of {label!r}"
     if not isinstance(history, pd.DataFrame):
         raise TypeError(
@@ -368,7 +300,7 @@ def _numeric_points(frame: pd.DataFrame, x: str, y: str) -> pd.DataFrame:
 def _runs_on_one_grid(
     label: str, runs: Sequence[pd.DataFrame], x: str, y: str
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Returns a label's grid of ``x`` values and each run's ``y`` on it, ``(runs, grid)``."""
+    """A label's grid of ``x`` values, and each run's ``y`` on it (shape ``(runs, grid)``)."""
     if isinstance(runs, pd.DataFrame) or not isinstance(runs, Sequence):
         raise TypeError(
             f"The runs of {label!r} are a {type(runs).__name__}; expected a list of DataFrames, "
@@ -447,7 +379,7 @@ def _finish_return_axes(
     ylabel: str = "episode return",
 ) -> None:
     if target is not None:
-        ax.axhline(target, linestyle="--", color="gray", label=f"{TARGET_LINE_LABEL} ({target:g})")
+        ax.axhline(target, linestyle="--", color="gray", label=f"target ({target:g})")
     ax.set_xlabel(_axis_label(x))
     ax.set_ylabel(ylabel)
     if title is not None:

@@ -1,20 +1,12 @@
 """PPO on the dict CartPole with the course's dict encoder (notebook 08).
 
 The same :class:`~course_utils.models.DictEncoder` as DQN's, in PPO's actor-critic module
-(:class:`~course_utils.models.DictPPOCatalog`). Reads top to bottom: :class:`PPOSettings`
-holds every choice with the reason for its value, :data:`PPO_CONFIG` is the table from those
-settings to RLlib's ``PPOConfig`` methods (notebook 08's checker reads it too),
-:func:`build_ppo_config` applies it with the model (:func:`build_ppo_module` builds its
-RLModule without Ray, :func:`build_ppo_algo` the algorithm), and :func:`train_ppo` runs the
-course's loop (:func:`course_utils.run.train_loop`: progress bar, history, greedy
-evaluation, early stop, checkpoints, Ctrl-C) on it, the loop DQN trains with.
-
-Example:
-    >>> from course_utils.ray_session import ray_session
-    >>> with ray_session():  # doctest: +SKIP
-    ...     result = train_ppo(default_ppo_settings())
-    >>> result.solved  # doctest: +SKIP
-    True
+(:class:`~course_utils.models.DictPPOCatalog`). Reads top to bottom, as
+:mod:`course_utils.training` does for DQN: :class:`PPOSettings` holds every choice with the
+reason for its value, :data:`PPO_CONFIG` is the table from those settings to RLlib's
+``PPOConfig`` methods (notebook 08's checker reads it too), :func:`build_ppo_config` applies
+it with the model, and :func:`train_ppo` runs the course's loop
+(:func:`course_utils.run.train_loop`), the one DQN trains with.
 """
 
 from __future__ import annotations
@@ -148,13 +140,10 @@ fewer env steps per iteration, so that a fast run still has several iterations."
 
 
 def default_ppo_settings(**overrides: Any) -> PPOSettings:
-    """Returns the course's PPO settings, with fast-mode budgets when ``COURSE_FAST=1``.
+    """The course's PPO settings, with fast-mode budgets when ``COURSE_FAST=1``.
 
-    Args:
-        **overrides: Fields to change, e.g. ``seed=1``; they win over the fast-mode budgets.
-
-    Raises:
-        TypeError: If an override is not a field of :class:`PPOSettings`.
+    ``overrides`` (e.g. ``seed=1``) win over the fast-mode budgets; one that is not a field
+    of :class:`PPOSettings` raises TypeError.
     """
     return make_settings(PPOSettings, FAST_PPO, **overrides)
 
@@ -185,10 +174,9 @@ budget, evaluation and checkpoint fields by the loop."""
 def build_ppo_config(settings: PPOSettings) -> PPOConfig:
     """Turns :class:`PPOSettings` into RLlib's ``PPOConfig``, with the dict encoder.
 
-    Notebook 08 writes the same chain in plain view. The env is registered with RLlib first
-    if it is one of the course's; then every row of :data:`PPO_CONFIG`; the model part is
-    :func:`~course_utils.models.configure_model` (``RLModuleSpec(catalog_class=
-    DictPPOCatalog)`` and the model config).
+    Notebook 08 writes the same chain in plain view: the env registered with RLlib if it is
+    one of the course's, every row of :data:`PPO_CONFIG`, then the model
+    (``RLModuleSpec(catalog_class=DictPPOCatalog)`` and the model config).
     """
     register_course_env(settings.env_id)
     config = apply_config(PPOConfig(), PPO_CONFIG, settings)
@@ -206,8 +194,7 @@ def build_ppo_config(settings: PPOSettings) -> PPOConfig:
 def build_ppo_module(settings: PPOSettings) -> RLModule:
     """Builds the PPO RLModule that training with ``settings`` uses, without Ray.
 
-    RLlib's own construction (:func:`~course_utils.models.module_of_config`), with RLlib's
-    untrained initialisation: the learner's module (with the critic).
+    The learner's module (with the critic), RLlib's untrained initialisation.
 
     Example:
         >>> module = build_ppo_module(PPOSettings())
@@ -227,15 +214,10 @@ def train_ppo(
 ) -> TrainingResult:
     """Trains PPO with the course's loop until a greedy evaluation reaches the target.
 
-    Needs a running Ray. The loop is :func:`course_utils.run.train_loop`, the one DQN
-    trains with; greedy here is the argmax of the module's ``action_dist_inputs``.
-
-    Args:
-        settings: The hyperparameters; :func:`default_ppo_settings` if None.
-        algo: A PPO to train or continue training; None builds a new one from ``settings``
-            (:func:`build_ppo_algo`).
-        **loop_kwargs: Passed to :func:`~course_utils.run.train_loop` (``out_dir``,
-            ``progress``, ``on_iteration``, ``history``).
+    Needs a running Ray. As :func:`course_utils.training.train` for DQN: ``settings``
+    default to :func:`default_ppo_settings`, ``algo`` to :func:`build_ppo_algo`'s, and
+    ``loop_kwargs`` go to :func:`~course_utils.run.train_loop`; greedy here is the argmax of
+    the module's ``action_dist_inputs``.
     """
     settings = settings or default_ppo_settings()
     algo = algo or build_ppo_algo(settings)

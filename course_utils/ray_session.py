@@ -69,30 +69,21 @@ def ray_session(
     """Starts (or joins) Ray for the ``with`` block and shuts it down afterwards, even on error.
 
     It also silences the few notices RLlib prints on every run (:func:`quiet_rllib_notices`),
-    so that notebook outputs show what matters.
+    so that notebook outputs show what matters, and yields ``ray.cluster_resources()``.
 
     Without an address, a new local Ray starts with ``num_cpus`` cores, no dashboard, a
     bounded object store and warnings-only logging; it is new even when a cluster started
     with ``ray start`` runs on the machine (a plain ``ray.init()`` would join that one). With
-    ``address`` (or the ``RAY_ADDRESS`` environment variable) it connects to that cluster
-    instead, and the cluster's own sizes apply; leaving the block disconnects and leaves the
-    cluster running. Notebook 06 trains on a cluster this way.
-
-    Args:
-        num_cpus: Cores for a local Ray; ignored when connecting to a cluster.
-        object_store_memory: Bytes of object store for a local Ray; ignored for a cluster.
-        address: A cluster's address, ``"host:port"`` of its head, e.g. ``"127.0.0.1:6379"``
-            (``"auto"``: the cluster ``ray start`` last started on this machine; ``"local"``:
-            a new local Ray, as without an address). ``ray://`` addresses need the Ray Client
-            (``ray[client]``), which the course does not install.
-
-    Yields:
-        ``ray.cluster_resources()`` of the session, e.g. ``{"CPU": 2.0, ...}``.
+    ``address`` (or the ``RAY_ADDRESS`` environment variable), ``"host:port"`` of a head, it
+    connects to that cluster instead, whose own sizes apply; leaving the block disconnects
+    and leaves the cluster running. Notebook 06 trains on a cluster this way. ``"auto"`` is
+    the cluster ``ray start`` last started on this machine, ``"local"`` a new local Ray;
+    ``ray://`` addresses need the Ray Client (``ray[client]``), which the course does not
+    install.
 
     Raises:
         ValueError: If ``num_cpus`` is below 1.
-        RuntimeError: If Ray is already running in this process (shut it down first, or use
-            that session instead of opening a second one).
+        RuntimeError: If Ray is already running in this process.
 
     Example:
         >>> with ray_session(num_cpus=1) as resources:  # doctest: +SKIP

@@ -51,19 +51,16 @@ class Episode:
     """Everything one episode produced, step by step.
 
     Attributes:
-        frames: RGB frames (uint8 arrays of shape ``(height, width, 3)``): the frame after
-            ``reset`` and then the frame after every ``frame_every``-th step.
+        frames: RGB frames (uint8, ``(height, width, 3)``): the frame after ``reset`` and then
+            the frame after every ``frame_every``-th step.
         observations: The observation after ``reset`` followed by the one after each step, so
             ``observations[t]`` is what the policy saw when it chose ``actions[t]``, and there
             is one observation more than there are actions.
-        actions: The action of each step, as the policy returned it.
-        rewards: The reward of each step.
         episode_return: The sum of ``rewards`` (undiscounted).
-        length: The number of steps taken, ``len(actions) == len(rewards)``.
         terminated: Whether the environment ended the episode (for CartPole: the pole fell or
             the cart left the track).
-        truncated: Whether a step limit ended it: the environment's own limit (500 steps for
-            ``CartPoleWithDict-v1``) or ``max_steps`` of :func:`record_episode`.
+        truncated: Whether a step limit ended it: the environment's own or ``max_steps`` of
+            :func:`record_episode`.
     """
 
     # The long lists are left out of repr(), so that an Episode as the last line of a notebook
@@ -82,20 +79,8 @@ def random_policy(action_space: gym.Space, seed: int | None = None) -> Policy:
     """Returns a policy that ignores the observation and samples a random action.
 
     The policy draws from its own copy of ``action_space``, seeded with ``seed``: the same seed
-    gives the same actions, and the environment's own action space is left untouched.
-
-    Args:
-        action_space: The environment's action space, e.g. ``env.action_space``.
-        seed: Seed of the policy's random actions; ``None`` for unseeded.
-
-    Returns:
-        A callable ``observation -> action``; for a ``Discrete`` space the actions are ints.
-
-    Example:
-        >>> policy = random_policy(gym.spaces.Discrete(2), seed=0)
-        >>> action = policy({"cart": [0.0, 0.0], "pole": [0.0, 0.0]})
-        >>> action in (0, 1), type(action).__name__
-        (True, 'int')
+    gives the same actions, and the environment's own action space is left untouched. For a
+    ``Discrete`` space the actions are ints.
     """
     space = copy.deepcopy(action_space)
     space.seed(seed)
@@ -120,26 +105,10 @@ def record_episode(
 ) -> Episode:
     """Runs one episode with ``policy`` and records its frames, observations and rewards.
 
-    The environment is reset with ``seed`` and stepped until it terminates or truncates, or
-    until ``max_steps`` steps have been taken. It is not closed: the caller owns it.
-
-    Args:
-        env: An environment created with ``render_mode="rgb_array"``.
-        policy: A callable ``observation -> action`` (dict observation in, int out for the dict
-            CartPole), e.g. :func:`random_policy` or a trained agent's greedy action.
-        seed: Seed of ``env.reset``; the same seed and policy give the same episode.
-        max_steps: Hard cap on the number of steps, at least 1; reaching it counts as a
-            truncation. By default the course envs' own limit,
-            :data:`~course_utils.envs.MAX_EPISODE_STEPS`.
-        frame_every: Keep the reset frame and then every ``frame_every``-th frame, at least 1.
-            Rendering is most of the time a recording takes, so larger values record faster.
-
-    Returns:
-        The recorded :class:`Episode`.
-
-    Raises:
-        ValueError: If the env does not render RGB arrays, or ``max_steps`` or ``frame_every``
-            is smaller than 1.
+    The environment (created with ``render_mode="rgb_array"``) is reset with ``seed`` and
+    stepped until it terminates or truncates, or until ``max_steps`` steps, which counts as a
+    truncation. It is not closed: the caller owns it. Rendering is most of the time a
+    recording takes, so a larger ``frame_every`` (keep every n-th frame) records faster.
     """
     if env.render_mode != "rgb_array":
         raise ValueError(
@@ -189,28 +158,15 @@ def save_gif(
     """Writes frames as an animated, endlessly looping GIF, made small enough for a notebook.
 
     The GIF is shrunk in space (each frame resized by ``scale``) and in time (at most
-    ``max_frames`` evenly spaced frames, the first and last included). Dropped frames make the
-    kept ones last longer, so the animation still plays for ``len(frames) / fps`` seconds. With
-    the defaults a 500-step CartPole episode (600x400 frames) gives a file of about 100 kB.
-    Consecutive identical frames are stored once, shown for their summed duration, so reading
-    the GIF back may give fewer frames than were kept.
+    ``max_frames`` evenly spaced frames, the first and last included, and none shown shorter
+    than 20 ms, which browsers play in slow motion). Dropped frames make the kept ones last
+    longer, so the animation still plays for ``len(frames) / fps`` seconds. With the defaults
+    a 500-step CartPole episode gives a file of about 100 kB. Consecutive identical frames are
+    stored once, so reading the GIF back may give fewer frames than were kept.
 
-    Args:
-        frames: RGB frames of equal shape ``(height, width, 3)``, e.g. ``Episode.frames``.
-        path: Where to write the GIF; missing parent directories are created.
-        fps: Frames per second of playback. CartPole simulates 50 steps per second, so the
-            default 30 plays an episode at 0.6 times real speed, easier to follow; for frames
-            recorded with ``frame_every=k``, divide the rate you want by ``k``.
-        scale: Factor applied to width and height, greater than 0.
-        max_frames: Most frames the GIF keeps, at least 1. Frames also are dropped when they
-            would be shown shorter than 20 ms, which browsers play in slow motion.
-
-    Returns:
-        The path of the written GIF.
-
-    Raises:
-        ValueError: If ``frames`` is empty or holds arrays that are not RGB frames of one shape,
-            or an argument is out of range.
+    CartPole simulates 50 steps per second, so the default ``fps`` of 30 plays an episode at
+    0.6 times real speed, easier to follow; for frames recorded with ``frame_every=k``, divide
+    the rate you want by ``k``.
     """
     if len(frames) == 0:
         raise ValueError(
@@ -268,20 +224,10 @@ def save_gif(
 
 
 def show_gif(path: str | Path) -> IPythonImage:
-    """Returns an object that a notebook displays as the GIF at ``path``.
+    """Returns an ``IPython.display.Image`` that a notebook displays as the GIF at ``path``.
 
-    Make it the last expression of a cell (or pass it to ``IPython.display.display``) to see
-    the animation inline. The GIF's bytes are embedded, so the output is stored in the notebook
-    and still shows when the file is gone. Outside Jupyter the object is simply returned.
-
-    Args:
-        path: A GIF file, e.g. the return value of :func:`save_gif`.
-
-    Returns:
-        An ``IPython.display.Image``.
-
-    Raises:
-        FileNotFoundError: If there is no file at ``path``.
+    Make it the last expression of a cell to see the animation inline. The GIF's bytes are
+    embedded, so the output is stored in the notebook and still shows when the file is gone.
     """
     # Imported here, not at the top, so that scripts and Ray workers never load IPython.
     from IPython.display import Image as IPythonImage

@@ -6,11 +6,9 @@ a batch: about 0.15-0.3 ms per replayed transition, most of a DQN iteration on C
 :class:`DictReplayBuffer` stores transitions in flat arrays instead (a ring of ``capacity``
 slots, one array per observation key, each key's dtype kept: a uint8 image stays uint8) and
 returns a batch of arrays in the columns DQN's loss reads. Each slot holds the observation
-and the next one, so a 32x32x1 uint8 camera costs 2 x 1,024 = 2,048 bytes per transition
-(as float32 it would be 8,192); :attr:`~DictReplayBuffer.bytes_per_transition` reports the
-total, e.g. 2,110 bytes with a 2-vector and a ``Discrete`` key beside that camera.
-:class:`~course_utils.dqn.CourseDQN` is the algorithm that uses it; notebook 04 compares the
-two paths.
+and the next one, so a 32x32x1 uint8 camera costs 2,048 bytes per transition (as float32 it
+would be 8,192). :class:`~course_utils.dqn.CourseDQN` is the algorithm that uses it;
+notebook 04 compares the two paths, notebook 07 reports the camera's bytes.
 
 What a sampled row holds, for a transition ``t`` drawn at random (proportionally to its
 priority when prioritised)::
@@ -46,6 +44,7 @@ Example:
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -57,6 +56,22 @@ Observation = Mapping[str, Any] | np.ndarray
 
 PRIORITY_EPSILON = 1e-6
 """Added to every |TD error|, so a transition the network fits perfectly is still replayed."""
+
+# The buffer's private attributes that its state holds, each under its name without the "_".
+_SAVED_ATTRIBUTES = (
+    "obs",
+    "next_obs",
+    "actions",
+    "rewards",
+    "terminated",
+    "truncated",
+    "write_id",
+    "successor",
+    "priorities",
+    "max_priority",
+    "num_written",
+    "episode_tail",
+)
 
 
 def key_name(path: Sequence[Any], root: str = "obs") -> str:
@@ -77,11 +92,6 @@ def _key_names(observations: Observation) -> str:
     return ", ".join(key_name(path) for path, _ in tree.flatten_with_path(observations))
 
 
-def _copied(observations: Observation | None) -> Observation | None:
-    """A copy of the stored arrays (None: nothing stored yet)."""
-    return None if observations is None else tree.map_structure(np.copy, observations)
-
-
 class DictReplayBuffer:
     """A ring of ``capacity`` transitions with n-step returns and optional prioritised replay.
 
@@ -96,7 +106,6 @@ class DictReplayBuffer:
 
     Args:
         capacity: Transitions kept; the oldest is overwritten first.
-        seed: Seed of the sampling generator (None: fresh entropy).
         prioritized: Proportional prioritised replay (Schaul et al., 2016): transition ``i``
             is drawn with probability ``p_i^alpha / sum_j p_j^alpha``, ``p_i`` its last
             |TD error| (new transitions get the largest priority seen so far).
@@ -190,17 +199,12 @@ class DictReplayBuffer:
         *,
         episode_ids: Sequence[Any],
     ) -> None:
-        """Stores a batch of transitions, in time order within each episode.
+        """Stores a batch of transitions ``(o_t, a_t, r_t, o_(t+1))``, batch first, in time
+        order within each episode.
 
-        Args:
-            observations: ``o_t`` for each transition, batch first.
-            actions: ``a_t``.
-            rewards: ``r_t``.
-            next_observations: ``o_(t+1)``.
-            terminateds: Whether ``o_(t+1)`` is terminal.
-            truncateds: Whether the episode was cut after this transition (time limit).
-            episode_ids: The episode of each transition; a transition becomes the
-                successor of the same episode's previous one.
+        ``terminateds``: whether ``o_(t+1)`` is terminal; ``truncateds``: whether the time
+        limit cut the episode after this transition. A transition becomes the successor of
+        the previous one with the same entry of ``episode_ids``.
 
         Raises:
             ValueError: If the batch's parts differ in length or its keys, shapes or dtypes
@@ -233,12 +237,9 @@ class DictReplayBuffer:
         write_ids = self._num_written + np.arange(count)
         slots = write_ids % self.capacity
         # Same structure as checked, so dm-tree lists the leaves of both in the same order.
-        for stored, values in zip(tree.flatten(self._obs), tree.flatten(observations), strict=True):
-            stored[slots] = values
-        for stored, values in zip(
-            tree.flatten(self._next_obs), tree.flatten(next_observations), strict=True
-        ):
-            stored[slots] = values
+        for stored, given in ((self._obs, observations), (self._next_obs, next_observations)):
+            for rows, values in zip(tree.flatten(stored), tree.flatten(given), strict=True):
+                rows[slots] = values
         self._actions[slots] = actions
         self._rewards[slots] = rewards
         self._terminated[slots] = terminateds
@@ -289,10 +290,8 @@ class DictReplayBuffer:
         """Stores the transitions of RLlib episode chunks (``SingleAgentEpisode``).
 
         A chunk holds ``len(chunk)`` actions and rewards and one observation more; chunks of
-        one episode arrive in order across calls and share the episode's ``id_``.
-
-        Returns:
-            The number of transitions added.
+        one episode arrive in order across calls and share the episode's ``id_``. Returns the
+        number of transitions added.
         """
         columns: dict[str, list] = {name: [] for name in ("obs", "next", "a", "r", "d", "c")}
         ids: list[Any] = []
@@ -349,18 +348,11 @@ class DictReplayBuffer:
     def sample(
         self, batch_size: int, *, n_step: int | tuple[int, int] = 1, gamma: float = 0.99
     ) -> dict[str, Any]:
-        """Draws ``batch_size`` transitions with their n-step returns.
+        """Draws ``batch_size`` transitions with their n-step returns (the module's table).
 
-        Args:
-            batch_size: Rows to return.
-            n_step: Steps summed into each return; a pair ``(low, high)`` draws one per row
-                from ``low`` to ``high - 1``, as RLlib 2.61's episode buffers do.
-            gamma: Discount of the n-step return.
-
-        Returns:
-            ``{"obs", "new_obs", "actions", "rewards", "terminateds", "n_step", "weights"}``:
-            the columns DQN's loss reads, as NumPy arrays (``obs``/``new_obs`` in the
-            observation's own structure and dtypes).
+        ``n_step`` is the steps summed into each return; a pair ``(low, high)`` draws one per
+        row from ``low`` to ``high - 1``, as RLlib 2.61's episode buffers do. The columns are
+        NumPy arrays, ``obs``/``new_obs`` in the observation's own structure and dtypes.
 
         Raises:
             ValueError: If the buffer is empty or ``batch_size``/``n_step`` is not positive.
@@ -424,28 +416,20 @@ class DictReplayBuffer:
 
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this buffer is (for checkpoints)."""
-        return {
+        state = {
             "capacity": self.capacity,
             "prioritized": self.prioritized,
             "alpha": self.alpha,
             "beta": self.beta,
             "rng": self.rng.bit_generator.state,
-            "obs": self._obs,
-            "next_obs": self._next_obs,
-            "actions": self._actions,
-            "rewards": self._rewards,
-            "terminated": self._terminated,
-            "truncated": self._truncated,
-            "write_id": self._write_id,
-            "successor": self._successor,
-            "priorities": self._priorities,
-            "max_priority": self._max_priority,
-            "num_written": self._num_written,
-            "episode_tail": dict(self._episode_tail),
         }
+        for name in _SAVED_ATTRIBUTES:
+            state[name] = getattr(self, f"_{name}")
+        state["episode_tail"] = dict(self._episode_tail)
+        return state
 
     def set_state(self, state: Mapping[str, Any]) -> None:
-        """Restores :meth:`get_state`'s result.
+        """Restores :meth:`get_state`'s result, as copies.
 
         Raises:
             ValueError: If the state was saved by a buffer of another capacity.
@@ -459,15 +443,5 @@ class DictReplayBuffer:
         self.alpha = state["alpha"]
         self.beta = state["beta"]
         self.rng.bit_generator.state = state["rng"]
-        self._obs = _copied(state["obs"])
-        self._next_obs = _copied(state["next_obs"])
-        self._actions = state["actions"].copy()
-        self._rewards = state["rewards"].copy()
-        self._terminated = state["terminated"].copy()
-        self._truncated = state["truncated"].copy()
-        self._write_id = state["write_id"].copy()
-        self._successor = state["successor"].copy()
-        self._priorities = state["priorities"].copy()
-        self._max_priority = state["max_priority"]
-        self._num_written = state["num_written"]
-        self._episode_tail = dict(state["episode_tail"])
+        for name in _SAVED_ATTRIBUTES:
+            setattr(self, f"_{name}", copy.deepcopy(state[name]))

@@ -29,13 +29,9 @@ READ_IN = "2.61.0"
 class PrivateName:
     """One private RLlib or Ray name the course uses.
 
-    Attributes:
-        name: The name as RLlib's source spells it, e.g. ``"_check_component"``.
-        owner: What it belongs to, e.g. ``"Checkpointable (method)"``.
-        defined_at: Where RLlib :data:`READ_IN` defines it: the file below ``site-packages``
-            and the line.
-        used_in: The course's file that uses it.
-        why: What the course does with it.
+    ``owner`` is what it belongs to, e.g. ``"Checkpointable (method)"``; ``defined_at`` is
+    ``file:line`` below ``site-packages`` in RLlib :data:`READ_IN`; ``used_in`` is the
+    course's file that uses it, and ``why`` says what for.
     """
 
     name: str
@@ -168,11 +164,8 @@ PRIVATE_NAMES: tuple[PrivateName, ...] = (
 
 
 def pinned_ray() -> Requirement:
-    """The course's requirement on Ray (``ray[rllib]==...``) from its installed metadata.
-
-    Raises:
-        RuntimeError: If the course's package is not installed, or pins no Ray.
-    """
+    """The course's requirement on Ray (``ray[rllib]==...``) from its installed metadata
+    (a ``RuntimeError`` if the package is not installed or pins no Ray)."""
     fix = "Fix: run `make install` (or `pip install -e .`) in the course folder."
     try:
         lines = importlib.metadata.requires(DISTRIBUTION) or []
@@ -193,10 +186,7 @@ def require_pinned_rllib() -> None:
 
     The course uses the private names of :data:`PRIVATE_NAMES`, which another RLlib may
     have changed; without this check, such a change would surface as a deep traceback in
-    the middle of training.
-
-    Raises:
-        RuntimeError: If the installed Ray is not the pinned version, naming both and the fix.
+    the middle of training. The ``RuntimeError`` names both versions and the fix.
     """
     import ray
 

@@ -62,32 +62,26 @@ training episodes', the same ones at every evaluation of a run."""
 
 @dataclasses.dataclass
 class TrainingResult:
-    """What :func:`train_loop` leaves behind.
-
-    Attributes:
-        history: One row per iteration: ``iteration``, ``env_steps``, ``time_s``,
-            ``episode_return_mean`` (training episodes, exploration on), ``eval_return_mean``
-            (greedy; NaN where not evaluated), ``loss`` (DQN: the TD loss; PPO: the policy loss).
-        checkpoint: Path of the last checkpoint, or None if none was written.
-        solved: Whether a greedy evaluation reached ``settings.target()``.
-        interrupted: Whether Ctrl-C or SIGTERM ended the run (history and checkpoint are
-            still good).
-        algo: The trained RLlib ``Algorithm``; call ``algo.stop()`` when done with it.
-        settings: The settings the run trained with.
-    """
+    """What :func:`train_loop` leaves behind; call ``algo.stop()`` when done with it."""
 
     history: pd.DataFrame
+    """One row per iteration (:data:`HISTORY_COLUMNS`): ``episode_return_mean`` is the
+    training episodes' (exploration on), ``eval_return_mean`` the greedy one's (NaN where not
+    evaluated), ``loss`` DQN's TD loss or PPO's policy loss."""
     checkpoint: Path | None
+    """The last checkpoint, or None if none was written."""
     solved: bool
+    """Whether a greedy evaluation reached ``settings.target()``."""
     interrupted: bool
+    """Whether Ctrl-C or SIGTERM ended the run (history and checkpoint are still good)."""
     algo: Algorithm
     settings: RunSettings
 
     @property
     def best_eval_return(self) -> float:
         """Best greedy evaluation mean return of the run (NaN if never evaluated)."""
-        values = self.history.get("eval_return_mean", pd.Series(dtype=float)).dropna()
-        return float(values.max()) if len(values) else math.nan
+        # pandas' max skips NaN, and is NaN where there is nothing else.
+        return float(self.history["eval_return_mean"].max())
 
     @property
     def env_steps(self) -> int:
@@ -190,29 +184,19 @@ def train_loop(
 ) -> TrainingResult:
     """Trains ``algo`` until a greedy evaluation reaches the target or the budget runs out.
 
-    Needs a running Ray (see :func:`course_utils.ray_session.ray_session`). The loop reads
-    only the :class:`~course_utils.settings.RunSettings` fields of ``settings``. Greedy
-    evaluation is :func:`~course_utils.evaluation.evaluate_module`, whose policy is the argmax
-    of DQN's Q-values or of PPO's ``action_dist_inputs``; the target is ``settings.target()``
-    (the env's ``reward_threshold`` unless ``target_return`` is set).
+    Needs a running Ray (see :func:`course_utils.ray_session.ray_session`) and reads only
+    the :class:`~course_utils.settings.RunSettings` fields of ``settings``, the ones ``algo``
+    was built from. Greedy evaluation is :func:`~course_utils.evaluation.evaluate_module`
+    (the argmax of DQN's Q-values or of PPO's ``action_dist_inputs``) against
+    ``settings.target()``. ``algo`` may be restored from a checkpoint: its env-step counter
+    carries on, and so do the iterations and times of ``history``, the run's history so far
+    (see ``training.resume``).
 
-    Args:
-        algo: The algorithm to train or continue training (e.g. restored from a
-            checkpoint). Its env-step counter carries on.
-        settings: The settings ``algo`` was built from.
-        out_dir: Where the run is kept: ``settings.json`` at the start, ``checkpoint/`` and
-            ``history.csv`` every ``checkpoint_every_iterations`` and at the end. None: no
-            files.
-        progress: Show a tqdm progress bar over env steps (Jupyter or terminal).
-        on_iteration: Called with the history so far after every iteration, e.g. to redraw
-            a live learning curve.
-        history: The history of the run being continued (see ``training.resume``); its
-            iterations and times carry on.
-
-    Returns:
-        A :class:`TrainingResult`. Ctrl-C or SIGTERM stops the loop after the current
-        iteration (a second Ctrl-C at once): the history so far is kept and a checkpoint of
-        the current state is written (if ``out_dir`` is set).
+    ``out_dir`` (None: no files) gets ``settings.json`` at the start, ``checkpoint/`` and
+    ``history.csv`` every ``checkpoint_every_iterations`` and at the end. ``on_iteration``
+    is called with the history after every iteration, e.g. to redraw a live learning curve.
+    Ctrl-C or SIGTERM stops the loop after the current iteration (a second Ctrl-C at once),
+    keeping the history and writing a checkpoint of the current state.
     """
     torch.set_num_threads(settings.torch_threads)
     target = settings.target()

@@ -1,20 +1,11 @@
 """What every training run shares: its settings, fast mode, their options, the config table.
 
 Algorithm-agnostic: :mod:`course_utils.training` (DQN, notebook 04) and :mod:`course_utils.ppo`
-(PPO, notebook 08) build their settings on it, :mod:`course_utils.run`'s loop reads it, and the
-command line (``python -m course_utils train|tune``) and ``benchmarks/time_to_solve.py`` turn
-settings into options with it. Reads top to bottom:
-
-- :func:`fast_mode`: ``COURSE_FAST=1`` shrinks every budget to seconds (tests, CI);
-- :class:`RunSettings`: the fields the loop reads (env, seed, budget, evaluation,
-  checkpoints), which ``DQNSettings`` and ``PPOSettings`` subclass, with their checks;
-- :func:`make_settings`: an algorithm's settings with the fast budget when asked for;
-- :func:`setting_docs`, :func:`settings_table`: each field's docstring, for notebooks;
-- :func:`add_settings_arguments`, :func:`settings_from_args`: one option per field;
-- :class:`ConfigEntry`, :func:`apply_config`: an algorithm's table from its settings to
-  RLlib's ``AlgorithmConfig`` methods, which the config builder, the sweep and the checkers
-  all read.
-
+(PPO, notebook 08) subclass :class:`RunSettings`, :mod:`course_utils.run`'s loop reads it,
+notebook 04 shows :func:`settings_table`, and the command line (``python -m course_utils
+train|tune``) and ``benchmarks/time_to_solve.py`` turn every field into an option
+(:func:`add_settings_arguments`). :class:`ConfigEntry` rows map settings to RLlib's
+``AlgorithmConfig`` methods; the config builders, the sweep and the checkers read them.
 It imports neither Ray nor torch.
 """
 
@@ -155,13 +146,9 @@ def make_settings(
 ) -> Settings:
     """Settings of class ``cls``, with the fast budget when ``COURSE_FAST=1``.
 
-    Args:
-        cls: The settings class, e.g. ``DQNSettings``.
-        fast_overrides: What fast mode changes for this algorithm besides :data:`FAST_BUDGET`.
-        **overrides: Fields to change, e.g. ``seed=1``; they win over the fast budget.
-
-    Raises:
-        TypeError: If an override is not a field of ``cls``, listing the fields.
+    ``fast_overrides`` is what fast mode changes for this algorithm besides
+    :data:`FAST_BUDGET`; ``overrides`` (e.g. ``seed=1``) win over both. Raises TypeError,
+    listing the fields, if an override is not a field of ``cls``.
     """
     fields = field_names(cls)
     unknown = sorted(set(overrides) - set(fields))
@@ -213,11 +200,7 @@ def settings_table(settings: RunSettings) -> pd.DataFrame:
 
 
 def _option_kwargs(cls: type, name: str, annotation: Any) -> dict[str, Any]:
-    """The ``add_argument`` keywords that parse a field of this annotation from the command line.
-
-    Raises:
-        TypeError: If the annotation has no command-line form yet, naming the field.
-    """
+    """The ``add_argument`` keywords for a field of this annotation; TypeError if it has none."""
     if annotation is bool:
         return {"action": argparse.BooleanOptionalAction}
     if annotation is int:
@@ -251,24 +234,14 @@ def add_settings_arguments(
     fast_overrides: Mapping[str, Any] | None = None,
 ) -> None:
     """Adds one ``--field-name`` option per field of the settings class ``cls``, its docstring
-    as help.
+    as help, in a group of their own.
 
     Options follow the field's annotation: ``int`` and ``float`` take one number, ``bool``
     is a ``--flag`` / ``--no-flag`` pair, ``tuple[int, ...]`` takes any number of widths
-    (none: an empty tuple). Each help ends with the default, and the fast-mode value where
-    ``COURSE_FAST=1`` changes it. :func:`settings_from_args` turns the parsed options into
-    settings; an option not given keeps :func:`make_settings`' value.
-
-    Args:
-        parser: The parser (or sub-command parser) to add the options to, in their own group.
-        cls: The settings class, e.g. ``DQNSettings``.
-        exclude: Fields the caller sets itself and does not offer, e.g. the benchmark's seed.
-        fast_overrides: What fast mode changes for this algorithm besides :data:`FAST_BUDGET`
-            (shown in the help).
-
-    Raises:
-        ValueError: If ``exclude`` names something that is not a field.
-        TypeError: If a field's annotation has no command-line form.
+    (none: an empty tuple). Each help ends with the default, and the fast-mode value
+    (``fast_overrides`` on top of :data:`FAST_BUDGET`) where ``COURSE_FAST=1`` changes it.
+    ``exclude`` names fields the caller sets itself (e.g. the benchmark's seed); ValueError
+    if one is not a field. An option not given keeps :func:`make_settings`' value.
 
     Example:
         >>> parser = argparse.ArgumentParser()
@@ -311,12 +284,8 @@ def add_settings_arguments(
 
 
 def setting_values(cls: type, values: Mapping[str, Any]) -> dict[str, Any]:
-    """The fields of the settings class ``cls`` among ``values``, lists (argparse, JSON) as tuples.
-
-    Example:
-        >>> setting_values(RunSettings, {"seed": 1, "max_env_steps": 900, "out": "runs"})
-        {'seed': 1, 'max_env_steps': 900}
-    """
+    """The fields of the settings class ``cls`` among ``values``, lists (argparse, JSON) as
+    tuples."""
     fields = set(field_names(cls))
     return {
         name: tuple(value) if isinstance(value, list) else value
@@ -333,16 +302,9 @@ def settings_from_args(
 ) -> Settings:
     """The settings a command line asks for: :func:`make_settings` with the options given.
 
-    Args:
-        cls: The settings class the options were added for.
-        args: What ``parser.parse_args`` returned for the options of
-            :func:`add_settings_arguments` (other options in it are ignored).
-        parser: The parser, which reports values that break a rule of ``cls``.
-        fast_overrides: What fast mode changes for this algorithm besides :data:`FAST_BUDGET`.
-
-    Raises:
-        SystemExit: Through ``parser.error`` (status 2, with the usage line) if the values
-            break a rule, e.g. ``--lr 0`` or an ``--epsilon-end`` above ``--epsilon-start``.
+    Options in ``args`` that are not fields of ``cls`` are ignored. Values that break a rule
+    of ``cls`` (``--lr 0``, an ``--epsilon-end`` above ``--epsilon-start``) exit through
+    ``parser.error`` (status 2, with the usage line).
     """
     try:
         return make_settings(cls, fast_overrides, **setting_values(cls, vars(args)))
@@ -359,14 +321,9 @@ class ConfigEntry:
 
     The row ``ConfigEntry("lr", "training", "lr")`` means ``config.training(lr=settings.lr)``;
     :func:`apply_config` makes those calls, and the checkers and the sweep read the same rows.
-
-    Attributes:
-        setting: The settings field, or for a derived value the fields it is derived from,
-            joined by ", " (e.g. ``"epsilon_start, epsilon_decay_steps, epsilon_end"``).
-        method: The ``AlgorithmConfig`` method, e.g. ``"training"``.
-        argument: That method's keyword, e.g. ``"train_batch_size_per_learner"``.
-        value: How the argument's value is derived from the settings; None: the field
-            ``setting`` as it is.
+    A derived value has a ``value`` function of the settings and names the fields it reads,
+    joined by ", " (``"epsilon_start, epsilon_decay_steps, epsilon_end"``); without one the
+    argument is the field ``setting`` as it is.
     """
 
     setting: str
@@ -400,13 +357,7 @@ class ConfigEntry:
 def apply_config(config: Any, table: Sequence[ConfigEntry], settings: Any) -> Any:
     """Calls each config method of ``table`` once, with its rows' arguments, in table order.
 
-    Args:
-        config: An ``AlgorithmConfig`` (changed and returned).
-        table: The algorithm's rows, e.g. ``training.DQN_CONFIG``.
-        settings: The settings the values come from.
-
-    Returns:
-        The same config, for chaining.
+    Returns ``config`` (changed in place), for chaining.
 
     Example:
         >>> from ray.rllib.algorithms.ppo import PPOConfig

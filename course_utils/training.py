@@ -2,19 +2,11 @@
 
 Reads top to bottom: :class:`DQNSettings` holds every choice with the reason for its value,
 :data:`DQN_CONFIG` is the table from those settings to RLlib's ``DQNConfig`` methods (the
-sweep and notebook 04's checker read it too), :func:`build_config` applies it (with the
-model, :func:`~course_utils.models.configure_model`), :func:`build_module` builds its
-RLModule without Ray, :func:`build_algo` the seeded algorithm, and :func:`train` runs the
-course's loop (:func:`course_utils.run.train_loop`) on it. :func:`resume` and
-:func:`restore` continue a run and rebuild one from its checkpoint. The command line's
-``train`` and ``tune`` give every setting an option (:mod:`course_utils.settings`).
-
-Example:
-    >>> from course_utils.ray_session import ray_session
-    >>> with ray_session():  # doctest: +SKIP
-    ...     result = train(default_settings(), out_dir="runs/demo")
-    >>> result.best_eval_return  # doctest: +SKIP
-    500.0
+sweep and notebook 04's checker read it too), :func:`build_config` applies it with the model,
+:func:`build_module` builds its RLModule without Ray, :func:`build_algo` the seeded
+algorithm, and :func:`train` runs the course's loop (:func:`course_utils.run.train_loop`)
+on it. :func:`resume` and :func:`restore` continue a run and rebuild one from its
+checkpoint. The command line's ``train`` and ``tune`` give every setting an option.
 """
 
 from __future__ import annotations
@@ -175,14 +167,10 @@ shorter iterations, and learning that starts within the fast budget."""
 
 
 def default_settings(**overrides: Any) -> DQNSettings:
-    """Returns the course's DQN settings, with fast-mode budgets when ``COURSE_FAST=1``.
+    """The course's DQN settings, with fast-mode budgets when ``COURSE_FAST=1``.
 
-    Args:
-        **overrides: Fields to change, e.g. ``seed=1`` or ``flatten=True``; they win over
-            the fast-mode budgets.
-
-    Raises:
-        TypeError: If an override is not a field of :class:`DQNSettings`.
+    ``overrides`` (e.g. ``seed=1``) win over the fast-mode budgets; one that is not a field
+    of :class:`DQNSettings` raises TypeError.
     """
     return make_settings(DQNSettings, FAST_DQN, **overrides)
 
@@ -268,11 +256,9 @@ def build_config(settings: DQNSettings) -> DQNConfig:
 def build_module(settings: DQNSettings) -> RLModule:
     """Builds the RLModule that training with ``settings`` uses, without Ray.
 
-    It is RLlib's own construction (:func:`~course_utils.models.module_of_config`): the
-    env-to-module connector pipeline gives the module's observation space (the env's
-    ``Dict`` for the dict model, the ``FlattenObservations`` connector's ``Box(4,)`` for the
-    flattened baseline), then ``get_rl_module_spec`` fills in the module class, catalog and
-    model config that ``DQNConfig`` sets. The weights are RLlib's untrained initialisation.
+    RLlib's own construction (:func:`~course_utils.models.module_of_config`), with RLlib's
+    untrained weights: the observation space is the env's ``Dict`` for the dict model, the
+    ``FlattenObservations`` connector's ``Box(4,)`` for the flattened baseline.
 
     Example:
         >>> module = build_module(DQNSettings(flatten=True))
@@ -283,12 +269,11 @@ def build_module(settings: DQNSettings) -> RLModule:
 
 
 def build_algo(settings: DQNSettings) -> Algorithm:
-    """Builds the DQN algorithm for ``settings``, seeded all the way down.
+    """Builds the DQN algorithm for ``settings``, seeded all the way down (needs Ray).
 
-    ``config.debugging(seed=...)`` seeds the networks and the environments, but RLlib 2.61's
-    episode replay buffers draw from an unseeded generator of their own; seeding it too makes
-    two runs with the same settings sample the same transitions, hence learn the same way.
-    Needs a running Ray.
+    ``config.debugging(seed=...)`` seeds the networks and the environments;
+    :func:`seed_replay_buffer` the replay, so that two runs with the same settings sample the
+    same transitions, hence learn the same way.
     """
     algo = build_config(settings).build_algo()
     seed_replay_buffer(algo, settings.seed)
@@ -298,8 +283,8 @@ def build_algo(settings: DQNSettings) -> Algorithm:
 def seed_replay_buffer(algo: Algorithm, seed: int) -> None:
     """Seeds the generator RLlib 2.61's episode replay buffers sample with (unseeded by RLlib).
 
-    The course's buffer is seeded from ``config.seed`` already; seeding it again here keeps
-    one code path for both.
+    The course's buffer is seeded from ``config.seed`` already; seeding it again keeps one
+    code path for both.
     """
     algo.local_replay_buffer.rng = np.random.default_rng(seed)
 
@@ -309,19 +294,11 @@ def train(
 ) -> TrainingResult:
     """Trains DQN until a greedy evaluation reaches the target or the budget runs out.
 
-    Needs a running Ray (see :func:`course_utils.ray_session.ray_session`). The loop is
-    :func:`course_utils.run.train_loop` (progress bar, history, greedy evaluation, early
-    stop, checkpoints, Ctrl-C), the one PPO trains with too.
-
-    Args:
-        settings: The hyperparameters; :func:`default_settings` if None.
-        algo: A DQN to train or continue training (e.g. restored from a checkpoint); None
-            builds a new one from ``settings`` (:func:`build_algo`).
-        **loop_kwargs: Passed to :func:`~course_utils.run.train_loop` (``out_dir``,
-            ``progress``, ``on_iteration``, ``history``).
-
-    Raises:
-        TypeError: If ``settings`` are not :class:`DQNSettings` (PPO's: ``train_ppo``).
+    Needs a running Ray. The loop is :func:`course_utils.run.train_loop` (progress bar,
+    history, greedy evaluation, early stop, checkpoints, Ctrl-C), which gets ``loop_kwargs``;
+    PPO trains with it too. ``settings`` default to :func:`default_settings`; ``algo`` (e.g.
+    restored from a checkpoint) defaults to :func:`build_algo`'s. Raises TypeError if
+    ``settings`` are not :class:`DQNSettings`.
     """
     settings = settings or default_settings()
     if not isinstance(settings, DQNSettings):
@@ -340,11 +317,6 @@ def resume(out_dir: str | Path, **loop_kwargs: Any) -> TrainingResult:
     The algorithm comes back from ``out_dir/checkpoint`` (network, optimiser, env-step
     counter and, with the course's replay, the replay buffer), the settings from
     ``settings.json`` and the history from ``history.csv``, which goes on from there.
-
-    Args:
-        out_dir: The folder of an earlier ``train(..., out_dir=...)``.
-        **loop_kwargs: Passed to :func:`~course_utils.run.train_loop` (``progress``,
-            ``on_iteration``).
 
     Raises:
         FileNotFoundError: If the folder lacks the settings, history or checkpoint.

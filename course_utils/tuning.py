@@ -91,11 +91,8 @@ trials, and the course default solves seed 0 in about half of this."""
 
 def sweep_settings(**overrides: Any) -> DQNSettings:
     """:func:`~course_utils.training.default_settings` with a sweep's budget per trial:
-    :data:`SWEEP_MAX_ENV_STEPS` in full mode, the fast-mode budget under ``COURSE_FAST=1``.
-
-    Args:
-        **overrides: Fields to change; they win over both budgets.
-    """
+    :data:`SWEEP_MAX_ENV_STEPS` in full mode, the fast-mode budget under ``COURSE_FAST=1``;
+    ``overrides`` win over both."""
     budget = {} if fast_mode() else {"max_env_steps": SWEEP_MAX_ENV_STEPS}
     return default_settings(**{**budget, **overrides})
 
@@ -139,9 +136,8 @@ def grid_config(
 ) -> DQNConfig:
     """:func:`sweep_base_config` with a grid over one setting and over seeds.
 
-    Raises:
-        ValueError: If ``setting`` is not in :data:`SWEEPABLE`, or ``values`` or ``seeds``
-            is empty.
+    Raises ValueError if ``setting`` is not in :data:`SWEEPABLE`, or ``values`` or ``seeds``
+    is empty.
     """
     if setting not in SWEEPABLE:
         raise ValueError(f"Cannot sweep {setting!r}; sweepable settings: {sorted(SWEEPABLE)}.")
@@ -214,16 +210,8 @@ def run_sweep(
 ) -> tune.ResultGrid:
     """Runs :func:`make_tuner`'s sweep (Ray must be running) and returns Tune's results.
 
-    Args:
-        config: The grid, e.g. from :func:`grid_config`.
-        settings: The settings the grid was made from (budget and target).
-        storage_path: Folder for Tune's experiment folder ``name``.
-        name: The experiment's folder name.
-        max_concurrent_trials: Trials at a time.
-        quiet: No live tables (:func:`quiet_tune_output`).
-
-    Raises:
-        RuntimeError: If a trial failed, with Tune's error for the first one.
+    ``quiet``: no live tables (:func:`quiet_tune_output`). Raises RuntimeError if a trial
+    failed, with Tune's error for the first one.
     """
     quiet_rllib_notices()
     tuner = make_tuner(

@@ -1,11 +1,9 @@
 """Acts with an exported ``policy.pt`` in a process that never imports Ray: the deploy path.
 
-What an application needs of a trained agent is this much: load the file with ``load_policy``
-(PyTorch only) and act; the policy checks each observation first. The script does exactly
-that, plays a few greedy episodes of the dict CartPole, times the policy per call for a batch
-of one observation and a batch of 256, shows the error a wrong observation gets (caught as
-``ObservationError``), and at the end confirms that Ray was never imported (exit status 1 if
-it was). Notebook 05 runs it in a subprocess.
+It loads the file with ``load_policy`` (PyTorch only), plays a few greedy episodes of the dict
+CartPole, times the policy per call for a batch of one observation and a batch of 256, shows
+the ``ObservationError`` a wrong observation gets, and confirms that Ray was never imported
+(exit status 1 if it was). Notebook 05 runs it in a subprocess.
 
 Usage:
     python scripts/act_without_ray.py --policy runs/latest/policy.pt

@@ -1,5 +1,5 @@
-"""Tests of course_utils.analysis: bootstrap intervals, permutation and rank tests, areas, the
-committed benchmark file."""
+"""Tests of course_utils.analysis: bootstrap intervals, the rank test, areas, the committed
+benchmark file."""
 
 from __future__ import annotations
 
@@ -18,7 +18,6 @@ from course_utils.analysis import (
     bootstrap_ci,
     bootstrap_ci_two,
     load_benchmark,
-    permutation_test,
     rank_test,
 )
 from course_utils.envs import REWARD_THRESHOLD
@@ -110,28 +109,7 @@ def test_two_sample_interval_of_a_ratio_resamples_each_group_on_its_own():
         bootstrap_ci_two(a, [], statistic=ratio)
 
 
-# --- permutation and rank tests ---------------------------------------------------------------
-
-
-def test_permutation_test_enumerates_every_split_of_small_groups():
-    test = permutation_test([1, 2, 3, 4, 5], [6, 7, 8, 9, 10], statistic=np.mean)
-    assert test.exact and test.splits == 252
-    assert test.difference == -5.0
-    assert test.p_value == pytest.approx(2 / 252)  # the observed split and its mirror
-
-
-def test_permutation_test_of_identical_groups_finds_nothing():
-    test = permutation_test([3.0, 1.0, 2.0], [2.0, 3.0, 1.0])
-    assert test.difference == 0.0 and test.p_value == 1.0
-
-
-def test_permutation_test_samples_splits_of_large_groups_reproducibly():
-    rng = np.random.default_rng(6)
-    a, b = rng.normal(0, 1, size=15), rng.normal(1.5, 1, size=15)
-    test = permutation_test(a, b, statistic=np.mean, samples=5_000, seed=1)
-    assert not test.exact and test.splits == 5_000
-    assert test.p_value < 0.01
-    assert permutation_test(a, b, statistic=np.mean, samples=5_000, seed=1) == test
+# --- rank tests ---------------------------------------------------------------------------
 
 
 def test_rank_test_is_the_exact_mann_whitney_test():

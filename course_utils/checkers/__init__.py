@@ -1,7 +1,7 @@
-"""Exercise checkers: one module per notebook topic, all built on :func:`base.checked`.
+"""Exercise checkers, one module per notebook, all built on :mod:`~course_utils.checkers.base`.
 
-Every checker takes the learner's answer and returns the value the rest of the notebook
-uses: the answer itself when it is right; otherwise (unfinished ``None``, or wrong) it prints
-what is wrong with a hint and falls back to the reference solution, so one stuck learner is
-never blocked for the rest of the notebook.
+The notebooks' exercise cells import them: ``setup`` (notebook 00, which also shows
+``base.checked`` itself), ``spaces`` (01), ``envs`` (02), ``models`` (03), ``training`` (04),
+``evaluation`` (05), ``scaling`` (06), ``multimodal`` (07) and ``ppo`` (08). How every checker
+is called, and how it falls back to the reference, is said once, in ``base``.
 """

@@ -1,12 +1,17 @@
 """The machinery every exercise checker shares: verdicts, hints, and the reference fallback.
 
-Every checker module under ``course_utils/checkers/`` (called from the notebooks' exercise
-cells) is built from these: :func:`checked` (the verdict and the fallback), :func:`require`
-(one recognised mistake, one message), :func:`run_learner` and :func:`run_cases` (the
-learner's code, its exceptions turned into hints), :func:`config_differences` (a config
-compared field by field through an algorithm's config table), :func:`require_class` and
-:func:`require_hook` (a class with an overridden classmethod, as RLlib calls it), and
-:func:`stage_difference` (two networks compared stage by stage).
+Every exercise cell of notebooks 00-08 calls a checker from ``course_utils/checkers/``, and
+every checker is built from these helpers:
+
+- :func:`checked`: the verdict, and the reference solution when the answer is missing or wrong.
+- :func:`require`, :func:`reject_known_mistakes`, :func:`known_slip`: a recognised mistake
+  becomes its message and hint.
+- :func:`run_learner`, :func:`run_cases`: the learner's code, its exceptions turned into hints.
+- :func:`config_differences`, :func:`difference_line`: a built config compared field by field
+  through an algorithm's config table.
+- :func:`require_class`, :func:`require_hook`: a class with an overridden classmethod, as
+  RLlib calls it (the catalog exercises).
+- :func:`stage_difference`, :func:`stage_difference_text`: two networks compared stage by stage.
 """
 
 from __future__ import annotations
@@ -38,15 +43,9 @@ def checked(
 ) -> T:
     """Checks ``answer`` and returns it if right, else prints why and returns the reference.
 
-    Args:
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 2.1"``.
-        answer: The learner's answer; ``None`` means "not done yet".
-        check: Raises :class:`ExerciseError` with a targeted message and hint if ``answer``
-            is wrong; returns a one-line confirmation if it is right.
-        reference: Builds the reference solution (called only when falling back).
-
-    Returns:
-        ``answer`` if it passed ``check``, otherwise ``reference()``.
+    ``None`` means "not done yet". ``check`` raises :class:`ExerciseError` (message and hint)
+    for a wrong answer and returns a one-line confirmation for a right one; ``reference`` is
+    called only when falling back.
 
     Example:
         >>> def positive(x):
@@ -95,23 +94,7 @@ def describe(value: Any) -> str:
 def run_learner(function: Callable[..., T], *args: Any, failure: str, **kwargs: Any) -> T:
     """Calls the learner's ``function``; whatever it raises becomes an :class:`ExerciseError`.
 
-    Args:
-        function: The learner's function, class, module or config method.
-        *args: Its positional arguments.
-        failure: The message if it raises; ``{error}`` in it is replaced by the exception's
-            type and text, e.g. ``"Calling the encoder raised {error}. Hint: ..."``.
-        **kwargs: Its keyword arguments.
-
-    Returns:
-        What ``function`` returned.
-
-    Example:
-        >>> run_learner(int, "3", failure="int raised {error}")
-        3
-        >>> run_learner(int, "x", failure="int raised {error}. Hint: digits only.")
-        Traceback (most recent call last):
-        ...
-        course_utils.checkers.base.ExerciseError: int raised ValueError: invalid literal ...
+    ``{error}`` in ``failure`` is replaced by the exception's type and text.
     """
     try:
         return function(*args, **kwargs)
@@ -129,24 +112,9 @@ def run_cases(
 ) -> list[Any]:
     """Runs the learner's function on named cases; the first wrong result raises its hint.
 
-    Args:
-        function: The learner's function.
-        cases: Each case's name as a message says it (``"the dict CartPole's space"``) and
-            the arguments the function is called with.
-        judge: ``judge(value, *arguments)``: None if ``value`` is right for these arguments,
-            else what is wrong and the hint (``"your function returned 4, expected 16. ..."``).
-        failure: The message if the function raises (``{error}`` as in :func:`run_learner`).
-
-    Returns:
-        The function's values, one per case, in the cases' order.
-
-    Example:
-        >>> run_cases(len, {"an empty list": ([],)}, lambda n, xs: None)
-        [0]
-        >>> run_cases(len, {"a pair": ([1, 2],)}, lambda n, xs: f"your function said {n}.")
-        Traceback (most recent call last):
-        ...
-        course_utils.checkers.base.ExerciseError: On a pair your function said 2.
+    ``cases`` maps each case's name, as a message says it (``"the dict CartPole's space"``),
+    to the function's arguments. ``judge(value, *arguments)`` returns None if ``value`` is
+    right, else what is wrong and the hint. Returns the values, one per case, in order.
     """
     values = []
     for case, arguments in cases.items():
@@ -170,28 +138,14 @@ def difference_line(name: str, yours: Any, expected: Any, *, source: str, fix: s
     return f"{name}: yours {yours!r}, expected {expected!r} ({source}); set it with {fix}"
 
 
-def _setting_source(fields: Sequence[str]) -> str:
-    """``("lr",)`` -> ``"settings.lr"``; a derived row's ``("a", "b")`` -> ``"from settings.a,
-    settings.b"``."""
-    names = [f"settings.{name}" for name in fields]
-    return names[0] if len(names) == 1 else "from " + ", ".join(names)
-
-
 def config_differences(
     answer: Any, expected: Any, table: Iterable[Any], *, notes: Mapping[str, str] | None = None
 ) -> list[str]:
-    """One line per entry of an algorithm's config table where two built configs differ.
+    """A :func:`difference_line` per row of a config table where two built configs differ.
 
-    Args:
-        answer: The learner's built config (e.g. a ``PPOConfig``).
-        expected: The course's config from the same settings.
-        table: The algorithm's :class:`~course_utils.settings.ConfigEntry` rows
-            (``training.DQN_CONFIG``, ``ppo.PPO_CONFIG``); each is read with ``entry.read``.
-        notes: Extra advice per argument name, appended to its line when it differs
-            (e.g. why ``num_env_runners`` is 0 on two cores).
-
-    Returns:
-        :func:`difference_line` per differing entry, in table order; empty if none differs.
+    ``table`` holds an algorithm's :class:`~course_utils.settings.ConfigEntry` rows
+    (``training.DQN_CONFIG``, ``ppo.PPO_CONFIG``); ``notes`` adds advice to a differing
+    argument's line (e.g. why ``num_env_runners`` is 0 on two cores).
     """
     notes = notes or {}
     lines = []
@@ -203,11 +157,14 @@ def config_differences(
         ours = entry.read(expected)
         if yours == ours:
             continue
+        # A derived row names every setting it comes from: "from settings.a, settings.b".
+        sources = [f"settings.{name}" for name in entry.settings]
+        source = sources[0] if len(sources) == 1 else "from " + ", ".join(sources)
         line = difference_line(
             entry.argument,
             yours,
             ours,
-            source=_setting_source(entry.settings),
+            source=source,
             fix=f".{entry.method}({entry.argument}=...)",
         )
         note = notes.get(entry.argument)
@@ -220,13 +177,8 @@ def config_differences(
 
 @dataclasses.dataclass(frozen=True)
 class Base:
-    """A base class an answer's class must have (or must not have), and why.
-
-    Attributes:
-        cls: The base class.
-        why: Why it matters, as the message says it (``"DQN's module asks its catalog for
-            the Q heads, which only DQNCatalog has"``).
-    """
+    """A base class an answer's class must have (or must not have), and why, as the message
+    says it (``"DQN's module asks its catalog for the Q heads, which only DQNCatalog has"``)."""
 
     cls: type
     why: str
@@ -243,16 +195,9 @@ def require_class(
 ) -> type:
     """Requires a class (not an object of it, not its name) with ``bases`` and no ``not_bases``.
 
-    Args:
-        answer: The learner's answer.
-        noun: What an object of the class is called (``"catalog"``).
-        expected: What is asked for, as the message says it (``"a catalog class"``).
-        bases: Required bases, checked in order (the broadest first).
-        not_bases: Bases that mark a known mistake (``DQNCatalog`` for PPO).
-        hint: The fix, e.g. ``"class MyCatalog(DQNCatalog): ..."``.
-
-    Returns:
-        ``answer``, now known to be such a class.
+    ``noun`` names an object of the class (``"catalog"``), ``expected`` what is asked for
+    (``"a catalog class"``); ``bases`` are checked in order, the broadest first. Returns
+    ``answer``.
     """
     name = type(answer).__name__
     require(
@@ -280,13 +225,9 @@ def require_class(
 def require_hook(cls: type, hook: str, *, inherited_from: type, missing: str, hint: str) -> None:
     """Requires ``cls`` to define the classmethod ``hook`` itself, not inherit it.
 
-    Args:
-        cls: The learner's class.
-        hook: The method RLlib calls, e.g. ``"_get_encoder_config"``.
-        inherited_from: The class whose version does not count (RLlib's ``Catalog``, or the
-            course's catalog the learner extends).
-        missing: What goes wrong without the override, as the message says it.
-        hint: The fix for a missing override.
+    ``inherited_from`` is the class whose version does not count (RLlib's ``Catalog``, or the
+    course's catalog the learner extends); ``missing`` says what goes wrong without the
+    override, ``hint`` how to fix that.
     """
     method = inspect.getattr_static(cls, hook)
     require(
@@ -306,9 +247,8 @@ def require_hook(cls: type, hook: str, *, inherited_from: type, missing: str, hi
 # --- Networks, stage by stage -------------------------------------------------------------------
 
 
-def network_stages(module: nn.Module) -> dict[str, Stage]:
-    """A module's stages by name: :func:`~course_utils.diagram.describe_network`'s for DQN,
-    else one stage per child module (PPO's ``encoder``, ``pi``, ``vf``)."""
+def _network_stages(module: nn.Module) -> dict[str, Stage]:
+    """Stages by name: ``describe_network``'s for DQN, else one per child (PPO's ``pi``...)."""
     # Imported here: every checker imports this module, those of notebooks 00-02 too, and
     # diagram brings torch, RLlib and matplotlib with it.
     from course_utils.diagram import Stage, describe_network, layer_lines
@@ -328,11 +268,10 @@ def stage_difference(
 ) -> tuple[Stage | None, Stage | None] | None:
     """The first stage, in data-flow order, whose layers differ between two networks.
 
-    Returns:
-        ``(the module's stage, the expected one)`` (either None where a stage is missing), or
-        None if every stage has the same layers.
+    Returns ``(the module's stage, the expected one)``, None for a missing stage, or None if
+    every stage has the same layers.
     """
-    mine, theirs = network_stages(module), network_stages(expected)
+    mine, theirs = _network_stages(module), _network_stages(expected)
     for name in dict.fromkeys([*theirs, *mine]):
         stage, wanted = mine.get(name), theirs.get(name)
         if stage is None or wanted is None or stage.layers != wanted.layers:
@@ -361,10 +300,6 @@ def reject_known_mistakes(mistakes: Iterable[Mistake], **facts: Any) -> None:
     The tests run in order and the first true one wins, so a later test may rely on the
     earlier ones being false (e.g. test the shape only after a test that it is an array).
 
-    Args:
-        mistakes: The checker's table of ``(test, message)`` pairs.
-        **facts: What the tests and messages read, as ``facts.name`` and ``{name}``.
-
     Example:
         >>> table = [(lambda f: f.value < 0, "{value} is negative. Hint: drop the minus.")]
         >>> reject_known_mistakes(table, value=-2)
@@ -388,15 +323,8 @@ def known_slip(
 ) -> str | None:
     """The hint of the first known slip whose number ``value`` is, and the right answer is not.
 
-    Args:
-        value: The learner's number.
-        expected: The right number.
-        slips: ``(what the slip computes, its hint)`` pairs, in order.
-        rel_tol: Relative tolerance of "the same number", as for :func:`math.isclose`.
-        abs_tol: Absolute tolerance, as for :func:`math.isclose`.
-
-    Returns:
-        The hint, or None if ``value`` matches no slip.
+    ``slips`` are ``(what the slip computes, its hint)`` pairs; the tolerances are
+    :func:`math.isclose`'s.
 
     Example:
         >>> known_slip(16, 8, [(16, "is training_intensity itself.")])

@@ -1,4 +1,4 @@
-"""Checkers for notebook 02 (the dict CartPole): its space, the env class, its registrations.
+"""Checkers for notebook 02 (the dict CartPole): its space, the env class, its two registrations.
 
 Notebook 01's unflatten checker also uses :func:`require_cartpole_observation`.
 """
@@ -44,12 +44,10 @@ REGISTRATION_TEST_STEPS = 600
 """Steps the registration checks try, more than the 500 at which the env must truncate."""
 
 RLLIB_TEST_ENV_CONFIG = {"render_mode": "rgb_array"}
-"""The ``env_config`` the RLlib registration check passes: a constructor argument of CartPole
-whose arrival it can see on the env (``env.render_mode``)."""
+"""The RLlib check's ``env_config``: a CartPole argument whose arrival ``env.render_mode`` shows."""
 
 RLLIB_ENV_ID = "rllib-single-agent-env-v0"
-"""The Gymnasium id under which RLlib's env runner registers a creator before it makes the env
-(``ray/rllib/env/single_agent_env_runner.py``, ``make_env``)."""
+"""The Gymnasium id RLlib's env runner registers the creator under (single_agent_env_runner.py)."""
 
 BOUNDS = {
     "cart": ("position", CART_X_LIMIT, CART_X_THRESHOLD),
@@ -152,15 +150,7 @@ def _require_observation_space(space: Any) -> None:
 
 
 def check_observation_space(answer: Any, *, exercise: str) -> spaces.Dict:
-    """Checks the learner's observation space of the dict CartPole: keys, Boxes, dtype, bounds.
-
-    Args:
-        answer: The learner's space, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 2.1"``.
-
-    Returns:
-        The answer if right, otherwise :func:`course_utils.envs.dict_observation_space`.
-    """
+    """Checks the learner's observation space of the dict CartPole: keys, Boxes, dtype, bounds."""
 
     def check(space: Any) -> str:
         _require_observation_space(space)
@@ -172,14 +162,13 @@ def check_observation_space(answer: Any, *, exercise: str) -> spaces.Dict:
 # --- Exercise 2.2: the env class -----------------------------------------------------------
 
 
-def require_cartpole_observation(obs: Any, *, returned_by: str, named: str) -> None:
+def require_cartpole_observation(obs: Any, *, returned_by: str, named: str = "") -> None:
     """Raises unless ``obs`` is a dict of two float32 arrays of shape (2,), 'cart' and 'pole'.
 
-    Args:
-        obs: What the learner's code returned as an observation.
-        returned_by: That code, for the messages, e.g. ``"reset()"``.
-        named: The observation, for the messages, e.g. ``"reset()'s observation"``.
+    The messages name the learner's code and its observation as ``returned_by`` and ``named``
+    say (``"reset()"``; ``named`` defaults to ``"reset()'s observation"``).
     """
+    named = named or f"{returned_by}'s observation"
     if isinstance(obs, np.ndarray):
         raise ExerciseError(
             f"{returned_by} returned an array of shape {obs.shape}, not a dict. Hint: split "
@@ -227,8 +216,8 @@ def _require_same_observation(obs: Mapping, expected: Mapping, where: str, hint:
         )
 
 
-def _require_reset_like_reference(env: gym.Env, reference: gym.Env, seed: int, hint: str) -> None:
-    """Resets both envs with ``seed``; raises unless they agree (``hint`` ends a mismatch)."""
+def _require_reset_like_reference(env: gym.Env, reference: gym.Env, seed: int) -> None:
+    """Resets both envs with ``seed``; raises unless they agree."""
     where = f"reset(seed={seed})"
     result = run_learner(env.reset, seed=seed, failure=f"{where} raised {{error}}.")
     require(
@@ -237,12 +226,19 @@ def _require_reset_like_reference(env: gym.Env, reference: gym.Env, seed: int, h
         "(observation, info). Hint: return obs, info.",
     )
     obs, info = result
-    require_cartpole_observation(obs, returned_by="reset()", named="reset()'s observation")
+    require_cartpole_observation(obs, returned_by="reset()")
     require(
         isinstance(info, dict),
         f"reset()'s info is {describe(info)}; it should be a dict (often empty).",
     )
     expected, _ = reference.reset(seed=seed)
+    # Only the first seed can tell wrong dynamics from a seed that never reaches CartPoleEnv.
+    hint = (
+        ""
+        if seed == 0
+        else " The first seed matched, so reset probably ignores its seed: pass it on with "
+        "super().reset(seed=seed, options=options)."
+    )
     _require_same_observation(obs, expected, where, hint)
 
 
@@ -259,7 +255,7 @@ def _require_step_like_reference(env: gym.Env, reference: gym.Env, action: int, 
         f"reward, terminated, truncated, info). Hint: {fix}",
     )
     obs, reward, terminated, truncated, _ = result
-    require_cartpole_observation(obs, returned_by=where, named=f"{where}'s observation")
+    require_cartpole_observation(obs, returned_by=where)
     expected, expected_reward, expected_terminated, expected_truncated, _ = reference.step(action)
     _require_same_observation(obs, expected, where)
     require(
@@ -279,14 +275,7 @@ def _require_plays_like_reference(env: gym.Env, reference: gym.Env) -> None:
     """Raises unless ``env`` plays three seeded episodes of fixed actions like ``reference``."""
     rng = np.random.default_rng(0)
     for seed in (0, 1, 2):
-        # Only the first seed can tell wrong dynamics from a seed that never reaches CartPoleEnv.
-        hint = (
-            ""
-            if seed == 0
-            else " The first seed matched, so reset probably ignores its seed: pass it on with "
-            "super().reset(seed=seed, options=options)."
-        )
-        _require_reset_like_reference(env, reference, seed, hint)
+        _require_reset_like_reference(env, reference, seed)
         # 200 random actions are more than random play needs to end an episode.
         for step, action in enumerate(rng.integers(0, 2, size=200).tolist(), start=1):
             where = f"step {step} after reset(seed={seed})"
@@ -298,15 +287,8 @@ def check_dict_env(answer: Any, *, exercise: str) -> type[gym.Env]:
     """Checks a learner's dict CartPole class against the reference dynamics.
 
     Creates the class without arguments, checks its observation space, then plays three
-    seeded episodes of fixed actions side by side with
-    :class:`course_utils.envs.CartPoleWithDict`: the same dict observations, rewards and ends.
-
-    Args:
-        answer: The learner's class (not an instance), or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 2.2"``.
-
-    Returns:
-        The answer if right, otherwise :class:`course_utils.envs.CartPoleWithDict`.
+    seeded episodes of fixed actions side by side with :class:`~course_utils.envs.CartPoleWithDict`:
+    the same dict observations, rewards and ends.
     """
 
     def check(env_class: Any) -> str:
@@ -356,16 +338,13 @@ def _balancing_policy(observation: Mapping[str, np.ndarray]) -> int:
 def _require_truncated_at_the_limit(env: gym.Env, made: str, hint: str) -> None:
     """Raises unless a balancing controller's episode in ``env`` is truncated at 500 steps.
 
-    Args:
-        env: The environment to play.
-        made: How the env was made, for the messages, e.g. ``"gym.make('X-v0')"``.
-        hint: The fix to suggest if the episode does not end by truncation at step 500.
+    ``made`` says how the env was made (``"gym.make('X-v0')"``); ``hint`` is the fix for an
+    episode that ends otherwise.
     """
     steps, terminated, truncated = 0, False, False
     try:
         obs, _ = env.reset(seed=0)
-        where = f"{made}.reset()"
-        require_cartpole_observation(obs, returned_by=where, named=f"{where}'s observation")
+        require_cartpole_observation(obs, returned_by=f"{made}.reset()")
         while not (terminated or truncated) and steps < REGISTRATION_TEST_STEPS:
             obs, _, terminated, truncated, _ = env.step(_balancing_policy(obs))
             steps += 1
@@ -413,15 +392,7 @@ GYM_ID_MISTAKES: tuple[Mistake, ...] = (
 
 
 def check_registration(answer: Any, *, exercise: str) -> str:
-    """Checks an env id the learner registered: it exists, makes a dict CartPole, stops at 500.
-
-    Args:
-        answer: The id the learner registered, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 2.3"``.
-
-    Returns:
-        The answer if right, otherwise :data:`course_utils.envs.ENV_ID`.
-    """
+    """Checks an env id the learner registered: it exists, makes a dict CartPole, stops at 500."""
 
     def check(env_id: Any) -> str:
         reject_known_mistakes(
@@ -498,13 +469,10 @@ RLLIB_NAME_MISTAKES: tuple[Mistake, ...] = (
 def _only_ids_other_processes_know() -> Iterator[set[str]]:
     """Hides, for the block, the Gymnasium ids registered with a class or function as entry point.
 
-    Such an id exists in this process only: Ray's remote env runners never ran that
-    ``gym.register``, so a creator that needs it fails there; hidden, it fails here too, where the
-    checker can explain it. Ids with an import path as entry point stay (importing a module may
-    register them everywhere, as ``course_utils.envs`` does).
-
-    Yields:
-        The names (ids without version) of the hidden ids.
+    Such an id exists in this process only (Ray's remote env runners never ran that
+    ``gym.register``), so a creator that needs it fails there; hidden, it fails here too, where
+    the checker can explain it. Ids with an import path as entry point stay: importing a module
+    may register them everywhere, as ``course_utils.envs`` does. Yields the hidden ids' names.
     """
     hidden = {
         env_id: spec
@@ -533,7 +501,7 @@ def _env_runner_from_name(name: str) -> Any:
 def _why_rllib_could_not_build(
     name: str, creator: Callable, error: Exception, hidden: set[str]
 ) -> str:
-    """Explains why RLlib could not build the env from ``name``: the message of the verdict."""
+    """The verdict's message when RLlib could not build the env from ``name``."""
     failed = f"RLlib could not build {name!r}: {type(error).__name__}: {str(error).rstrip('.')}."
     if isinstance(error, gym.error.Error) and any(f"`{id_}`" in str(error) for id_ in hidden):
         return (
@@ -615,17 +583,9 @@ def check_rllib_registration(answer: Any, *, exercise: str, env_class: type) -> 
     """Checks a name the learner registered with RLlib by having RLlib build the env from it.
 
     RLlib's local env runner builds ``config.environment(name, env_config=RLLIB_TEST_ENV_CONFIG)``
-    as training does (no Ray cluster needed); the env must be ``env_class`` with the env_config
-    applied, sample dict observations in its space and be truncated at 500 steps.
-
-    Args:
-        answer: The name the learner passed to ``register_env``, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 2.4"``.
-        env_class: The class the creator should build (the learner's from Exercise 2.2).
-
-    Returns:
-        The answer if right, otherwise :data:`course_utils.envs.ENV_ID`, registered with RLlib
-        by :func:`course_utils.envs.register_with_rllib`.
+    as training does (no Ray cluster needed); the env must be ``env_class`` (the learner's class
+    of Exercise 2.2) with the env_config applied, sample dict observations in its space and be
+    truncated at 500 steps.
     """
 
     def check(name: Any) -> str:

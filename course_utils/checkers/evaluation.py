@@ -1,10 +1,6 @@
-"""Checkers of notebook 05 (evaluate, compare, deploy): an interval, an area, a probe, a path.
-
-- :func:`check_bootstrap_ci`: Exercise 5.1, a percentile-bootstrap confidence interval.
-- :func:`check_area_under_curve`: Exercise 5.2, a run's greedy return averaged over a budget.
-- :func:`check_zero_key`: Exercise 5.3, one observation key blanked without touching the rest.
-- :func:`check_module_checkpoint_path`: Exercise 5.4, the RLModule's folder in a checkpoint.
-"""
+"""Checkers of notebook 05 (evaluate, compare, deploy): Exercises 5.1 (a bootstrap confidence
+interval), 5.2 (the area under a learning curve), 5.3 (one observation key zeroed) and 5.4 (the
+RLModule's folder in a checkpoint)."""
 
 from __future__ import annotations
 
@@ -56,7 +52,7 @@ def reference_bootstrap_ci(
 
 
 def _interval(function: Any, values: np.ndarray, **kwargs: Any) -> tuple[float, float]:
-    """The learner's interval for ``values``, checked to be a pair ``low <= high``."""
+    """The learner's interval for ``values``, required to be a pair ``low <= high``."""
     result = run_learner(
         function,
         values.copy(),
@@ -76,25 +72,11 @@ def _interval(function: Any, values: np.ndarray, **kwargs: Any) -> tuple[float, 
 
 
 def check_bootstrap_ci(answer: BootstrapFunction | None, *, exercise: str) -> BootstrapFunction:
-    """Exercise 5.1: a function returning the percentile-bootstrap interval of the mean.
-
-    Runs the function on skewed returns (most at 500, some short episodes) and compares with
-    :func:`course_utils.analysis.bootstrap_ci`: each end within 5% of the interval's width,
-    several times what a different but correct use of the random generator moves them.
-    Then with another confidence, on constant returns, and on very few skewed returns, where
-    an interval must stay within the returns observed. Names the usual slips: resampling
-    without replacement, percentiles of the returns instead of the resampled means, a fixed
-    or wrong confidence, a normal approximation.
-
-    Args:
-        answer: The learner's function ``f(values, *, confidence, resamples, seed)``, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 5.1"``.
-
-    Returns:
-        The answer if right, else :func:`reference_bootstrap_ci`.
-    """
+    """Exercise 5.1: a function returning the percentile-bootstrap interval of the mean."""
     values = SKEWED_RETURNS
     ref_low, ref_high = reference_bootstrap_ci(values)
+    # Each end within 5% of the width: several times what a correct but different use of the
+    # random generator moves it.
     tolerance = 0.05 * (ref_high - ref_low)
 
     def near(interval: tuple[float, float], other: Any) -> bool:
@@ -195,16 +177,10 @@ AUC_CASES = (
 )
 """Exercise 5.2's histories: early stop (held value), NaN rows and a run past the budget."""
 
-NOT_HELD_TO_BUDGET = (
-    "The curve stops at the last evaluation within the budget; it must reach the budget: a run "
-    "that stopped keeps its last return (np.interp holds the last value), one that went on is "
-    "interpolated at the budget."
-)
-
 
 def _auc_slips(history: pd.DataFrame, budget: float) -> list[tuple[float, str]]:
-    """What the usual slips compute on ``history`` (most with and without the value held
-    before the first evaluation), each with the hint that names it."""
+    """What the usual slips compute (most with and without the value held before the first
+    evaluation), each with its hint."""
     points = history.dropna(subset=["eval_return_mean"])
     xs = points["env_steps"].to_numpy(dtype=float)
     ys = points["eval_return_mean"].to_numpy(dtype=float)
@@ -216,6 +192,11 @@ def _auc_slips(history: pd.DataFrame, budget: float) -> list[tuple[float, str]]:
     past_budget = (
         "The area runs past the budget: a run evaluated beyond it must be cut at the budget "
         "(the value there interpolated), so every run is measured over the same env steps."
+    )
+    not_held_to_budget = (
+        "The curve stops at the last evaluation within the budget; it must reach the budget: a "
+        "run that stopped keeps its last return (np.interp holds the last value), one that went "
+        "on is interpolated at the budget."
     )
     own_length = "It divides by the run's own length; divide by the budget, the same for every run."
     not_from_zero = (
@@ -238,8 +219,8 @@ def _auc_slips(history: pd.DataFrame, budget: float) -> list[tuple[float, str]]:
             "It returns the raw area (return x env steps). Divide by the budget, so the result "
             "is an average return (500 at most).",
         ),
-        (area_inside / budget, NOT_HELD_TO_BUDGET),
-        ((area_inside + held_before) / budget, NOT_HELD_TO_BUDGET),
+        (area_inside / budget, not_held_to_budget),
+        ((area_inside + held_before) / budget, not_held_to_budget),
         (area_inside / (xs[inside][-1] - xs[0]), own_length),
         ((area_inside + held_before) / xs[inside][-1], own_length),
         ((expected * budget - held_before) / (budget - xs[0]), not_from_zero),
@@ -248,18 +229,8 @@ def _auc_slips(history: pd.DataFrame, budget: float) -> list[tuple[float, str]]:
 
 
 def check_area_under_curve(answer: AucFunction | None, *, exercise: str) -> AucFunction:
-    """Exercise 5.2: a run's greedy return averaged over the first ``budget`` env steps.
-
-    Compares with :func:`course_utils.analysis.area_under_curve` (to 0.5 return units) on
-    :data:`AUC_CASES`, and names the slips of :func:`_auc_slips` and NaN rows kept.
-
-    Args:
-        answer: The learner's function ``f(history, budget)``, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 5.2"``.
-
-    Returns:
-        The answer if right, else ``area_under_curve`` with its default columns.
-    """
+    """Exercise 5.2: a run's greedy return averaged over the first ``budget`` env steps, to
+    0.5 return units of :func:`course_utils.analysis.area_under_curve`'s."""
 
     def reference(history: pd.DataFrame, budget: float) -> float:
         return area_under_curve(history, budget=budget)
@@ -348,19 +319,7 @@ def _check_zeroed(result: Any, given: dict, batch: dict, key: str) -> None:
 
 
 def check_zero_key(answer: ZeroKeyFunction | None, *, exercise: str) -> ZeroKeyFunction:
-    """Exercise 5.3: a copy of a batch of dict observations with one key set to zeros.
-
-    Tries the function on CartPole batches (float32, both keys) and on a batch with a third
-    key of another shape, and names the usual slips: the caller's batch changed, the other
-    keys dropped, the key hard-coded, the batch axis or the dtype lost.
-
-    Args:
-        answer: The learner's function ``f(observations, key)``, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 5.3"``.
-
-    Returns:
-        The answer if right, else :func:`course_utils.ablation.zero_key`.
-    """
+    """Exercise 5.3: a copy of a batch of dict observations with one key set to zeros."""
     rng = np.random.default_rng(5)
     cartpole = {key: rng.normal(size=(6, 2)).astype(np.float32) for key in ("cart", "pole")}
     three_keys = {**cartpole, "speed": rng.normal(size=(6, 3)).astype(np.float32)}
@@ -393,28 +352,14 @@ LAYOUT = "<checkpoint>/" + "/".join(MODULE_FOLDERS)
 
 
 def module_checkpoint_path(checkpoint: str | Path) -> Path:
-    """Exercise 5.4's reference: where an Algorithm checkpoint keeps the single RLModule.
-
-    :data:`MODULE_FOLDERS`, spelled with RLlib's constants (``ray.rllib.core``), as RLlib's own
-    example ``examples/ray_serve/ray_serve_with_rllib.py`` builds it.
-    """
+    """Exercise 5.4's reference: where an Algorithm checkpoint keeps the single RLModule, as
+    RLlib's own example ``examples/ray_serve/ray_serve_with_rllib.py`` builds it."""
     return Path(checkpoint).joinpath(*MODULE_FOLDERS)
 
 
 def check_module_checkpoint_path(answer: Any, *, exercise: str, checkpoint: str | Path) -> Path:
-    """Exercise 5.4: the folder of the RLModule inside an Algorithm checkpoint.
-
-    Names the usual wrong folders: the checkpoint itself, the env runner's part, the
-    MultiRLModule one level up, a folder on the way down, one that does not exist.
-
-    Args:
-        answer: The learner's path (``str`` or ``Path``), or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 5.4"``.
-        checkpoint: The Algorithm checkpoint folder the exercise is about.
-
-    Returns:
-        The answer as a resolved ``Path`` if right, else :func:`module_checkpoint_path`.
-    """
+    """Exercise 5.4: the RLModule's folder inside the Algorithm checkpoint ``checkpoint``,
+    returned resolved."""
     checkpoint = Path(checkpoint).resolve()
     expected = module_checkpoint_path(checkpoint)
 

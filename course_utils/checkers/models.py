@@ -1,13 +1,9 @@
-"""Checkers of notebook 03 (the custom model): a branch, an encoder, a catalog, a config.
+"""Checkers of notebook 03 (the custom model), Exercises 3.1-3.4.
 
-- :func:`check_branch_config`: Exercise 3.1, the RLlib encoder config of one key's branch.
-- :func:`check_dict_encoder`: Exercise 3.2, a per-key PyTorch encoder, run on a dict batch.
-- :func:`check_catalog`: Exercise 3.3, a ``DQNCatalog`` subclass whose ``_get_encoder_config``
-  returns the dict encoder's config; RLlib builds DQN's module from it.
-- :func:`check_model_config`: Exercise 3.4, a ``DQNConfig`` wired to that catalog with
-  ``config.rl_module(...)``; RLlib builds the module from it, compared stage by stage.
-
-The encoder hook's name and hints (:data:`ENCODER_HOOK`, :data:`HOOK_SIGNATURE`,
+:func:`check_branch_config` (one key's RLlib encoder config), :func:`check_dict_encoder` (a
+per-key PyTorch encoder), :func:`check_catalog` (a ``DQNCatalog`` subclass overriding
+``_get_encoder_config``) and :func:`check_model_config` (a ``DQNConfig`` wired to it). The
+encoder hook's name and hints (:data:`ENCODER_HOOK`, :data:`HOOK_SIGNATURE`,
 :data:`NO_DICT_ENCODER`) serve the catalog checkers of notebooks 07 and 08 too.
 """
 
@@ -78,17 +74,7 @@ def check_branch_config(
 
     The branch reads only that key (``input_dims`` is the key's own shape), ends in ``width``
     features, and its last layer is non-linear (a linear one would merge with the trunk's
-    first layer into one linear map).
-
-    Args:
-        answer: The learner's config, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 3.1"``.
-        observation_space: The ``Dict`` observation space.
-        key: The observation key whose branch is asked, e.g. ``"pole"`` (a 1-D Box).
-        width: Features the branch must output.
-
-    Returns:
-        The answer if right, else ``branch_config(key, space, ...)``.
+    first layer into one linear map). Falls back to :func:`~course_utils.models.branch_config`.
     """
     shape = tuple(observation_space[key].shape)
 
@@ -218,6 +204,7 @@ def _dict_batch(observation_space: spaces.Dict, batch: int, seed: int) -> dict[s
 
 
 def _encode(encoder: nn.Module, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Runs the learner's encoder on a dict batch; it must return one tensor."""
     out = run_learner(
         encoder,
         observations,
@@ -284,20 +271,11 @@ def _require_keys_apart(encoder: nn.Module, space: spaces.Dict) -> None:
 def check_dict_encoder(
     answer: nn.Module | None, *, exercise: str, observation_space: spaces.Dict, latent_dim: int
 ) -> nn.Module:
-    """Exercise 3.2: a PyTorch module that encodes a dict observation key by key.
+    """Exercise 3.2: a PyTorch module (an instance) that encodes a dict observation key by key.
 
     Run on dict batches: one tensor ``(batch, latent_dim)`` out, each row from its own
     observation, every key read (non-zero gradient), and no torch op receiving two keys' raw
-    inputs (the concatenation joins *encoded* features).
-
-    Args:
-        answer: The learner's module (an instance), or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 3.2"``.
-        observation_space: The ``Dict`` observation space the module encodes.
-        latent_dim: Features the module must output per observation.
-
-    Returns:
-        The answer (in eval mode) if right, else a :class:`ReferencePerKeyEncoder`.
+    inputs (the concatenation joins *encoded* features). Returned in eval mode.
     """
 
     def check(encoder: Any) -> str:
@@ -392,9 +370,8 @@ def _require_dict_catalog(
 ) -> tuple[RLModule, torch.Tensor]:
     """Checks a catalog class as RLlib uses it, with :data:`PROBE_MODEL_CONFIG`.
 
-    Returns:
-        DQN's module RLlib builds from it (equal, stage by stage, to
-        :class:`DictDQNCatalog`'s) and its Q-values for a batch of :data:`BATCH_SIZE`.
+    Returns DQN's module RLlib builds from it (equal, stage by stage, to
+    :class:`DictDQNCatalog`'s) and its Q-values for a batch of :data:`BATCH_SIZE`.
     """
     require_class(
         catalog_class,
@@ -466,15 +443,6 @@ def check_catalog(
     Checked as RLlib uses it: a class (not an instance) derived from ``DQNCatalog``,
     the hook a classmethod with RLlib's signature, returning a ``DictEncoderConfig`` built
     from the model config it is given; then RLlib builds DQN's module from it and runs it.
-
-    Args:
-        answer: The learner's catalog class, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 3.3"``.
-        observation_space: The env's ``Dict`` observation space.
-        action_space: The env's ``Discrete`` action space.
-
-    Returns:
-        The answer if right, else :class:`~course_utils.models.DictDQNCatalog`.
     """
 
     def check(catalog_class: Any) -> str:
@@ -638,22 +606,8 @@ def check_model_config(
     """Exercise 3.4: a ``DQNConfig`` whose ``rl_module(...)`` names the dict catalog and widths.
 
     The module is built from the config as RLlib does (the env-to-module pipeline gives the
-    spaces, :func:`~course_utils.models.build_module_from_config`), run on a batch, and
-    compared stage by stage with the module of :func:`~course_utils.models.configure_model`.
-    The hints name the usual slips: no environment or catalog, a catalog that does not
-    override the hook (as a classmethod), a misspelled or missing model-config key,
-    ``fcnet_hiddens``, the ``FlattenObservations`` connector left on, dueling switched off.
-
-    Args:
-        answer: The learner's config, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 3.4"``.
-        env_id: The environment the config must name, e.g. ``"CartPoleWithDict-v1"``.
-        branch_hiddens: Widths of each key's branch the settings ask for.
-        trunk_hiddens: Widths of the trunk.
-        head_hiddens: Hidden widths of DQN's Q heads.
-
-    Returns:
-        The answer if right, else ``configure_model(DQNConfig().environment(env_id), ...)``.
+    spaces), run on a batch, and compared stage by stage with the module of
+    :func:`~course_utils.models.configure_model`, which is also the fallback.
     """
 
     def reference() -> DQNConfig:

@@ -1,12 +1,9 @@
-"""Checkers of notebook 07 (a multi-modal dict): memory per observation, a new kind of branch.
+"""Checkers of notebook 07 (a multi-modal dict), Exercises 7.1-7.3.
 
-- :func:`check_observation_bytes`: Exercise 7.1, the bytes one dict observation takes in
-  the replay buffer's arrays, from its space.
-- :func:`check_history_branch`: Exercise 7.2, an RLlib ``ModelConfig`` (and the PyTorch
-  module it builds) for a key the course's :func:`~course_utils.models.branch_config` has
-  no rule for: a 2-D ``Box`` of the last few readings, ``(steps, features)``.
-- :func:`check_history_catalog`: Exercise 7.3, a ``DictDQNCatalog`` subclass that gives that
-  key the new branch and every other key the course's; RLlib builds DQN's module from it.
+:func:`check_observation_bytes` (the bytes one dict observation takes in the replay buffer),
+:func:`check_history_branch` (a ``ModelConfig`` for a ``(steps, features)`` Box key, which
+:func:`~course_utils.models.branch_config` has no rule for) and :func:`check_history_catalog`
+(a ``DictDQNCatalog`` subclass that gives that key the new branch).
 """
 
 from __future__ import annotations
@@ -54,8 +51,7 @@ from course_utils.ray_session import quiet_rllib_notices
 def observation_bytes(observation_space: spaces.Dict) -> int:
     """The reference answer of Exercise 7.1: bytes of one observation, key by key.
 
-    Each key is stored as an array of its space's shape and dtype (the replay buffer keeps
-    the dtypes the env produces): the number of values times the bytes of one value.
+    The replay buffer stores each key in its space's shape and dtype.
 
     Example:
         >>> observation_bytes(camera_observation_space())  # 32*32*1 + 2*4 + 1*8
@@ -147,13 +143,6 @@ def check_observation_bytes(
     """Exercise 7.1: a function from a ``Dict`` space to the bytes one observation takes.
 
     Tried on three spaces (1,040, 16 and 779 bytes), against :func:`observation_bytes`.
-
-    Args:
-        answer: The learner's function, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 7.1"``.
-
-    Returns:
-        The answer if right, else :func:`observation_bytes`.
     """
 
     def check(function: Any) -> str:
@@ -182,12 +171,9 @@ def check_observation_bytes(
 class ReferenceHistoryBranchConfig(ModelConfig):
     """The reference answer of Exercise 7.2: a branch for a ``(steps, features)`` Box key.
 
-    Every reading of the history meets its own weights in one linear layer (the history
-    flattened), then a ReLU, so the trunk after the concatenation gets non-linear features.
-
-    Attributes:
-        input_dims: The key's shape, ``(steps, features)``.
-        width: Features the branch outputs.
+    ``input_dims`` is the key's shape. Every reading of the history meets its own weights in
+    one linear layer (the history flattened), then a ReLU, so the trunk after the
+    concatenation gets non-linear features.
     """
 
     width: int = 32
@@ -223,8 +209,17 @@ class ReferenceHistoryBranch(nn.Module):
 
 
 def _history_batch(space: spaces.Box, batch: int, seed: int) -> torch.Tensor:
+    """Random readings of a ``(steps, features)`` Box, ``batch`` of them."""
     generator = torch.Generator().manual_seed(seed)
     return torch.randn(batch, *space.shape, generator=generator)
+
+
+def _space_batch(space: spaces.Dict, count: int, seed: int) -> dict[str, torch.Tensor]:
+    """``count`` samples of a flat ``Dict`` space as tensors, stacked key by key."""
+    space = gym.spaces.Dict(space.spaces)  # a copy, so its seed is this function's
+    space.seed(seed)
+    samples = [space.sample() for _ in range(count)]
+    return {key: torch.as_tensor(np.stack([s[key] for s in samples])) for key in space.spaces}
 
 
 def _branch_output(module: nn.Module, values: torch.Tensor) -> torch.Tensor:
@@ -345,12 +340,8 @@ def _require_in_dict_encoder(config: ModelConfig, observation_space: spaces.Dict
         encoder = DictEncoderConfig(branch_configs=branches, trunk_hidden_dims=(16,)).build()
         return encoder({Columns.OBS: _space_batch(observation_space, 4, seed=1)})[ENCODER_OUT]
 
-    latent = run_learner(encode, failure="The dict encoder with your branch raised {error}.")
-    require(
-        tuple(latent.shape) == (4, 16),
-        f"The dict encoder with your branch gave shape {tuple(latent.shape)}, expected "
-        "(4, 16): is output_dims the width the module really outputs?",
-    )
+    # No shape check: the rows and output_dims were checked, so the latent is (4, 16).
+    run_learner(encode, failure="The dict encoder with your branch raised {error}.")
 
 
 def check_history_branch(
@@ -361,22 +352,12 @@ def check_history_branch(
     key: str,
     width: int,
 ) -> ModelConfig:
-    """Exercise 7.2: a ``ModelConfig`` whose ``build()`` gives the branch of a history key.
+    """Exercise 7.2: a ``ModelConfig`` (an instance) whose ``build()`` gives a history branch.
 
     The config has ``output_dims`` ``(width,)`` (it sizes the trunk) and the key's shape as
     ``input_dims``; the module maps ``{Columns.OBS: Tensor[B, steps, features]}`` to
     ``{ENCODER_OUT: Tensor[B, width]}``, each row from its own observation, every step read,
     not linearly; the course's :class:`DictEncoder` runs with it as a branch.
-
-    Args:
-        answer: The learner's config instance, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 7.2"``.
-        observation_space: The ``Dict`` space that holds the history key.
-        key: The history key, a 2-D ``Box`` ``(steps, features)``.
-        width: Features the branch must output.
-
-    Returns:
-        The answer if right, else a :class:`ReferenceHistoryBranchConfig`.
     """
     space = observation_space[key]
 
@@ -401,14 +382,6 @@ def check_history_branch(
         check,
         lambda: ReferenceHistoryBranchConfig(input_dims=space.shape, width=width),
     )
-
-
-def _space_batch(space: spaces.Dict, count: int, seed: int) -> dict[str, torch.Tensor]:
-    """``count`` samples of a flat ``Dict`` space as tensors, stacked key by key."""
-    space = gym.spaces.Dict(space.spaces)  # a copy, so its seed is this function's
-    space.seed(seed)
-    samples = [space.sample() for _ in range(count)]
-    return {key: torch.as_tensor(np.stack([s[key] for s in samples])) for key in space.spaces}
 
 
 # --- Exercise 7.3: the catalog that uses the new branch -----------------------------------
@@ -443,14 +416,9 @@ class ReferenceHistoryDQNCatalog(DictDQNCatalog):
 def build_dqn_module(
     catalog_class: type[Catalog], observation_space: spaces.Dict, model_config: dict
 ) -> RLModule:
-    """DQN's RLModule for a catalog, built by RLlib from a ``DQNConfig`` as an algorithm would.
-
-    ``config.rl_module(rl_module_spec=RLModuleSpec(catalog_class=...), model_config=...)``,
-    then ``config.get_rl_module_spec(spaces=...)`` with the observation space and two actions,
-    then ``build()``: what notebook 07 does in plain view, and how the checker of Exercise 7.3
-    builds the learner's catalog. RLlib's notice that its module constructor uses a
-    deprecated signature is silenced.
-    """
+    """DQN's RLModule for a catalog and two actions, built from a ``DQNConfig`` as an
+    algorithm would (what notebook 07 does in plain view); RLlib's deprecation notice about
+    the module's constructor is silenced."""
     quiet_rllib_notices()
     config = DQNConfig().rl_module(
         rl_module_spec=RLModuleSpec(catalog_class=catalog_class), model_config=model_config
@@ -497,16 +465,6 @@ def check_history_catalog(
     RLlib builds DQN's module with the catalog (:func:`build_dqn_module`): one branch per key,
     :func:`branch_config`'s (same kind and width) for all but the history, and Q-values that
     depend on the history.
-
-    Args:
-        answer: The learner's catalog class, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 7.3"``.
-        observation_space: The ``Dict`` space with the history key.
-        key: The history key.
-        model_config: The model config the module is built with.
-
-    Returns:
-        The answer if right, else :class:`ReferenceHistoryDQNCatalog`.
     """
     branch_hint = (
         f"Hint: your branch for obs[{key!r}], branch_config(key, space, model_config_dict) for "

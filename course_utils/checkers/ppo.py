@@ -1,12 +1,8 @@
-"""Checkers of notebook 08 (PPO with the same encoder): the catalog, the config, the greedy action.
+"""Checkers of notebook 08 (PPO with the same encoder), Exercises 8.1-8.3.
 
-- :func:`check_ppo_catalog`: Exercise 8.1, PPO's catalog with the dict encoder, compared with
-  :class:`course_utils.models.DictPPOCatalog` by the actor-critic encoder it configures.
-- :func:`check_ppo_config`: Exercise 8.2, the ``PPOConfig()`` chain written from the
-  settings, compared through :data:`course_utils.ppo.PPO_CONFIG` (and by the network it
-  builds) with :func:`course_utils.ppo.build_ppo_config`.
-- :func:`check_greedy_actions`: Exercise 8.3, the greedy action of a PPO module from its
-  ``action_dist_inputs``, compared with :func:`course_utils.evaluation.module_policy`.
+:func:`check_ppo_catalog` (PPO's catalog with the dict encoder), :func:`check_ppo_config` (the
+``PPOConfig()`` chain, compared field by field through :data:`course_utils.ppo.PPO_CONFIG`)
+and :func:`check_greedy_actions` (a PPO module's greedy action from ``action_dist_inputs``).
 """
 
 from __future__ import annotations
@@ -77,16 +73,8 @@ def check_ppo_catalog(answer: Any, *, exercise: str) -> type[PPOCatalog]:
     """Exercise 8.1: a ``PPOCatalog`` subclass whose encoder is the course's dict encoder.
 
     The learner's class is built for the dict CartPole with :data:`PROBE_MODEL_CONFIG`; its
-    actor-critic encoder config must wrap the :class:`~course_utils.models.DictEncoderConfig`
-    that :func:`~course_utils.models.dict_encoder_config` makes, as
-    :class:`~course_utils.models.DictPPOCatalog`'s does.
-
-    Args:
-        answer: The learner's catalog class, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 8.1"``.
-
-    Returns:
-        The answer if right, else :class:`~course_utils.models.DictPPOCatalog`.
+    actor-critic encoder config must wrap what :func:`~course_utils.models.dict_encoder_config`
+    makes, as :class:`~course_utils.models.DictPPOCatalog`'s (the fallback) does.
     """
     space = dict_observation_space()
     expected = dict_encoder_config(space, PROBE_MODEL_CONFIG)
@@ -159,7 +147,7 @@ MODEL_KEYS = ("branch_hiddens", "trunk_hiddens", "head_fcnet_hiddens")
 """The model-config keys that size the network, quoted when the networks differ."""
 
 
-def _model_differences(answer: PPOConfig, expected: PPOConfig, settings: PPOSettings) -> list[str]:
+def _model_differences(answer: PPOConfig, settings: PPOSettings) -> list[str]:
     """The model part, which ``configure_model`` writes: the catalog and ``vf_share_layers``."""
     lines = []
     catalog = getattr(answer.rl_module_spec.catalog_class, "__name__", None)
@@ -210,15 +198,12 @@ def _network_difference(answer: PPOConfig, expected: PPOConfig) -> str | None:
     )
 
 
-def ppo_config_mismatches(answer: PPOConfig, settings: PPOSettings) -> list[str]:
-    """One line per field where ``answer`` differs from ``build_ppo_config(settings)``.
-
-    The fields of :data:`~course_utils.ppo.PPO_CONFIG`, then the model; the networks are
-    compared only when every field matches. Empty: the two configs train the same run.
-    """
+def _config_mismatches(answer: PPOConfig, settings: PPOSettings) -> list[str]:
+    """One line per field where ``answer`` differs from ``build_ppo_config(settings)``; the
+    networks are compared only when every field matches."""
     expected = build_ppo_config(settings)
     lines = config_differences(answer, expected, PPO_CONFIG, notes=CONFIG_NOTES)
-    lines += _model_differences(answer, expected, settings)
+    lines += _model_differences(answer, settings)
     if not lines:
         network = _network_difference(answer, expected)
         lines += [network] if network else []
@@ -226,16 +211,7 @@ def ppo_config_mismatches(answer: PPOConfig, settings: PPOSettings) -> list[str]
 
 
 def check_ppo_config(answer: Any, *, exercise: str, settings: PPOSettings) -> PPOConfig:
-    """Exercise 8.2: the ``PPOConfig()`` chain for ``settings``, as ``build_ppo_config`` writes it.
-
-    Args:
-        answer: The learner's config, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 8.2"``.
-        settings: The run's settings, which both configs are written from.
-
-    Returns:
-        The answer if right, else ``build_ppo_config(settings)``.
-    """
+    """Exercise 8.2: the ``PPOConfig()`` chain for ``settings``, as ``build_ppo_config`` has it."""
 
     def check(config: Any) -> str:
         require(
@@ -248,7 +224,7 @@ def check_ppo_config(answer: Any, *, exercise: str, settings: PPOSettings) -> PP
             f"Expected a PPOConfig, got {describe(config)}. Hint: start the chain with "
             "PPOConfig() and keep the last call's result (each call returns the config).",
         )
-        lines = ppo_config_mismatches(config, settings)
+        lines = _config_mismatches(config, settings)
         require(
             not lines,
             f"{len(lines)} field(s) differ from build_ppo_config(settings):\n- "
@@ -279,20 +255,11 @@ CALL_FAILED = (
 def check_greedy_actions(
     answer: Any, *, exercise: str, module: RLModule, observations: Mapping[str, np.ndarray]
 ) -> GreedyFunction:
-    """Exercise 8.3: a function giving a PPO module's greedy actions for a batch.
+    """Exercise 8.3: a function ``greedy_actions(module, observations)`` for a PPO module.
 
-    Its actions must equal the argmax of the module's ``action_dist_inputs``
-    (:func:`~course_utils.evaluation.module_policy`), on every row, on two calls.
-
-    Args:
-        answer: The learner's function ``greedy_actions(module, observations)``, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 8.3"``.
-        module: A PPO module whose actions vary over ``observations``.
-        observations: A batch of dict observations (NumPy arrays, one row each).
-
-    Returns:
-        The answer if right, else the reference (the argmax of
-        :func:`~course_utils.evaluation.module_action_scores`).
+    Its actions must equal :func:`~course_utils.evaluation.module_policy`'s (the argmax of
+    ``action_dist_inputs``), on every row, on two calls. ``module`` must be one whose greedy
+    actions vary over ``observations`` (a batch of NumPy arrays, one row each).
     """
     scores = module_action_scores(module, observations)
     expected = module_policy(module)(observations)

@@ -1,11 +1,5 @@
-"""Checkers of notebook 06 (scaling with Ray): a replay ratio, a head node, a Tune grid.
-
-- :func:`check_replay_ratio`: Exercise 6.1, the replay ratio RLlib's own DQN gets with
-  remote env runners.
-- :func:`check_head_command`: Exercise 6.2, the ``ray start --head`` command line, read by
-  Ray's own parser and compared option by option (:data:`HEAD_OPTIONS`).
-- :func:`check_sweep_config`: Exercise 6.3, the grid of a Ray Tune sweep.
-"""
+"""Checkers of notebook 06 (scaling with Ray): Exercises 6.1 (the replay ratio of RLlib's DQN
+with remote env runners), 6.2 (the ``ray start --head`` command) and 6.3 (a Tune sweep's grid)."""
 
 from __future__ import annotations
 
@@ -43,20 +37,11 @@ def stock_replay_ratio(settings: DQNSettings) -> float:
 
 
 def check_replay_ratio(answer: Any, *, exercise: str, settings: DQNSettings) -> float:
-    """Exercise 6.1: the replay ratio RLlib's DQN really gets with ``settings``' env runners.
-
-    Args:
-        answer: The learner's number of transitions trained on per transition sampled, or
-            None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 6.1"``.
-        settings: The run's settings (RLlib's DQN, some remote env runners).
-
-    Returns:
-        The answer if right, else :func:`stock_replay_ratio`.
-    """
+    """Exercise 6.1: the replay ratio RLlib's DQN really gets with ``settings``' env runners."""
     expected = stock_replay_ratio(settings)
     intensity, runners = settings.training_intensity, settings.num_env_runners
     store_weight, train_weight = calculate_rr_weights(build_config(settings))
+    sampled = store_weight * sampled_per_training_step(settings)
     slips = [
         (
             intensity,
@@ -94,8 +79,7 @@ def check_replay_ratio(answer: Any, *, exercise: str, settings: DQNSettings) -> 
         require(math.isclose(ratio, expected, rel_tol=1e-6), f"{ratio:g} {hint}")
         return (
             f"with {runners} remote env runner(s), {train_weight} updates of "
-            f"{settings.minibatch_size} follow every "
-            f"{store_weight * sampled_per_training_step(settings)} env steps sampled: "
+            f"{settings.minibatch_size} follow every {sampled} env steps sampled: "
             f"{expected:g} trained per transition sampled, for a training_intensity of "
             f"{intensity:g}."
         )
@@ -147,19 +131,8 @@ def check_head_command(
 ) -> list[str]:
     """Exercise 6.2: ``ray start --head`` for a small head node the notebook can stop.
 
-    The options are read by Ray's own command-line parser (``ray.scripts.scripts.start``),
-    so every spelling Ray accepts is accepted (``--port=6380`` or ``--port 6380``).
-
-    Args:
-        answer: The learner's command as a list of words, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 6.2"``.
-        port: The port the head must listen on.
-        temp_dir: The head's temp dir.
-        num_cpus: CPUs the node must offer.
-        object_store_memory: Bytes of object store it must have.
-
-    Returns:
-        The answer (as a list of strings) if right, else :func:`course_utils.cluster.head_command`.
+    Ray's own parser (``ray.scripts.scripts.start``) reads the options, so every spelling Ray
+    accepts passes (``--port=6380`` or ``--port 6380``). Returns the words as strings.
     """
     expected = {
         "head": True,
@@ -197,7 +170,8 @@ def check_head_command(
             params["temp_dir"] = Path(params["temp_dir"])
         for name, message in HEAD_OPTIONS.items():
             value = params[name]
-            require(value is not None or name not in UNSET_OPTIONS, UNSET_OPTIONS.get(name, ""))
+            if value is None and name in UNSET_OPTIONS:
+                raise ExerciseError(UNSET_OPTIONS[name])
             require(value == expected[name], message.format(value=value, expected=expected[name]))
         return (
             f"a head node on the given port with {num_cpus} CPUs, "
@@ -217,8 +191,7 @@ def check_head_command(
 
 
 def _grid_values(value: Any, name: str, example: str) -> list[Any]:
-    """The values of a ``tune.grid_search`` entry, or an :class:`ExerciseError` that says why
-    ``value`` is not one."""
+    """The values of a ``tune.grid_search`` entry; raises :class:`ExerciseError` if not one."""
     if isinstance(value, dict) and set(value) == {"grid_search"}:
         return list(value["grid_search"])
     require(
@@ -242,21 +215,8 @@ def _grid_values(value: Any, name: str, example: str) -> list[Any]:
 def check_sweep_config(
     answer: Any, *, exercise: str, settings: DQNSettings, seeds: Sequence[int] = DEFAULT_SEEDS
 ) -> AlgorithmConfig:
-    """Exercise 6.3: the course's config with a grid over 2-4 learning rates and 2 seeds.
-
-    Everything else must be :func:`course_utils.tuning.sweep_base_config`'s (the course's
-    algorithm, its evaluation and its replay seeding).
-
-    Args:
-        answer: The learner's ``DQNConfig``, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 6.3"``.
-        settings: The sweep's settings.
-        seeds: The reference's seeds, used when falling back.
-
-    Returns:
-        The answer if right, else :func:`course_utils.tuning.grid_config` of the course's
-        learning rates and ``seeds``.
-    """
+    """Exercise 6.3: :func:`course_utils.tuning.sweep_base_config`'s config with a grid over 2-4
+    learning rates and 2 seeds, and nothing else changed; ``seeds`` are the reference's."""
 
     def check(config: Any) -> str:
         require(

@@ -39,8 +39,7 @@ _OLD_STACK = {
 
 
 def _class_names(value: Any) -> list[str] | None:
-    """The names of the class ``value`` is or names, and of its bases (so that ``DQN`` counts as
-    an ``Algorithm``); None if it is neither a class nor a name."""
+    """The class ``value`` is or names, then its bases (``DQN`` counts as an ``Algorithm``)."""
     if isinstance(value, str):
         return [value.strip()]
     if isinstance(value, type):
@@ -51,12 +50,8 @@ def _class_names(value: Any) -> list[str] | None:
 def check_rllib_roles(answer: Any, *, exercise: str) -> dict[str, str]:
     """Checks which class of RLlib's new API stack the learner gave for each job in ``ROLES``.
 
-    Args:
-        answer: ``{job: class}`` (the imported class or its name) for every job, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 0.1"``.
-
-    Returns:
-        ``{job: class name}``: the learner's if right, otherwise the reference.
+    The answer gives each job a class or its name (a subclass counts as its base); the result
+    gives each job a class name.
     """
 
     def check(value: Any) -> str:
@@ -133,14 +128,7 @@ def check_ray_cpus(answer: Any, *, exercise: str) -> float:
     """Checks the CPU count a learner read from a one-core Ray session, and that Ray stopped.
 
     The answer is ``resources["CPU"]`` read inside ``with ray_session(num_cpus=1) as
-    resources:`` (1.0); Ray must be shut down again afterwards.
-
-    Args:
-        answer: The CPU count the learner read, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 0.2"``.
-
-    Returns:
-        The answer if right, otherwise the CPU count of a one-core session run here.
+    resources:`` (1.0); the fallback runs such a session here.
     """
     import ray
 

@@ -60,15 +60,7 @@ FLATDIM_MISCOUNTS: dict[int, str] = {
 
 
 def check_flatdim(answer: Any, *, exercise: str) -> int:
-    """Checks a predicted ``flatdim(sensor_space())`` and explains the usual miscounts.
-
-    Args:
-        answer: The learner's prediction, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 1.1"``.
-
-    Returns:
-        The answer if right, otherwise the true flat size.
-    """
+    """Checks a predicted ``flatdim(sensor_space())`` and explains the usual miscounts."""
     right = utils.flatdim(sensor_space())
 
     def check(value: Any) -> str:
@@ -163,16 +155,8 @@ FLATTEN_MISTAKES: tuple[Mistake, ...] = (
 def check_flatten_function(answer: Any, *, exercise: str) -> Callable:
     """Checks a learner's ``flatten(observation) -> np.ndarray`` for the dict CartPole.
 
-    It must give exactly what ``gymnasium.spaces.utils.flatten(space, observation)`` gives:
-    a float32 array of shape ``(4,)``, the keys in the space's order (``cart`` then ``pole``)
-    whatever the order of the observation dict, without changing the observation.
-
-    Args:
-        answer: The learner's function, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 1.2"``.
-
-    Returns:
-        The answer if right, otherwise :func:`reference_flatten`.
+    It must give exactly what ``gymnasium.spaces.utils.flatten(space, observation)`` gives,
+    whatever the order of the observation dict's keys, and leave the observation unchanged.
     """
 
     def check(function: Any) -> str:
@@ -206,23 +190,8 @@ def check_flatten_function(answer: Any, *, exercise: str) -> Callable:
     return checked(exercise, answer, check, lambda: reference_flatten)
 
 
-_SWAPPED = (("cart", "pole"), ("pole", "cart"))
-"""The keys of an observation paired with the keys a swapped one puts their values under."""
-
-
 def check_unflatten_function(answer: Any, *, exercise: str) -> Callable:
-    """Checks a learner's ``unflatten(flat) -> dict`` for the dict CartPole.
-
-    It must invert the flattening: ``{"cart": flat[0:2], "pole": flat[2:4]}`` as float32
-    arrays of shape ``(2,)``, equal to ``gymnasium.spaces.utils.unflatten(space, flat)``.
-
-    Args:
-        answer: The learner's function, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 1.3"``.
-
-    Returns:
-        The answer if right, otherwise :func:`reference_unflatten`.
-    """
+    """Checks a learner's ``unflatten(flat) -> dict``: what Gymnasium's ``unflatten`` gives."""
 
     def check(function: Any) -> str:
         require(
@@ -244,8 +213,9 @@ def check_unflatten_function(answer: Any, *, exercise: str) -> Callable:
                 "{'cart': flat[0:2], 'pole': flat[2:4]} is a start.",
             )
             require_cartpole_observation(result, returned_by="Your function", named="Your dict")
+            swapped = {"cart": result["pole"], "pole": result["cart"]}
             require(
-                not all(np.array_equal(result[a], observation[b]) for a, b in _SWAPPED),
+                not all(np.array_equal(swapped[k], observation[k]) for k in OBSERVATION_KEYS),
                 "'cart' and 'pole' are swapped. The flat vector starts with the cart (keys in "
                 "sorted order). Hint: 'cart' is flat[0:2], 'pole' is flat[2:4].",
             )
@@ -261,4 +231,5 @@ def check_unflatten_function(answer: Any, *, exercise: str) -> Callable:
 
 
 def _show(observation: Mapping[str, Any]) -> str:
+    """An observation for a message, its numbers rounded."""
     return "{" + ", ".join(f"{k!r}: {np.asarray(v).round(3)}" for k, v in observation.items()) + "}"

@@ -1,12 +1,5 @@
-"""Checkers of notebook 04 (training DQN): the config chain, epsilon, replay ratio, results.
-
-- :func:`check_dqn_config`: Exercise 4.1, the ``DQNConfig()`` chain written from the settings,
-  compared row by row of :data:`course_utils.training.DQN_CONFIG` with ``build_config``'s.
-- :func:`check_epsilon_schedule`: Exercise 4.2, an RLlib epsilon schedule under constraints.
-- :func:`check_updates_per_training_step`: Exercise 4.3, what ``training_intensity`` implies.
-- :func:`check_result_reader`: Exercise 4.4, reading the env steps and the greedy evaluation
-  return out of an ``algo.train()`` result dict.
-"""
+"""Checkers of notebook 04 (training DQN): Exercises 4.1 (the ``DQNConfig`` chain), 4.2 (an
+epsilon schedule), 4.3 (updates per training step) and 4.4 (reading a result dict)."""
 
 from __future__ import annotations
 
@@ -56,7 +49,7 @@ from course_utils.training import DQN_CONFIG, DQNSettings, build_config
 
 
 class Field(NamedTuple):
-    """An attribute of a built ``DQNConfig`` that :func:`config_mismatches` compares."""
+    """An attribute of a built ``DQNConfig``, where its value comes from, the call that sets it."""
 
     name: str
     read: Callable[[AlgorithmConfig], Any]
@@ -97,11 +90,11 @@ FIELD_NOTES = {
 }
 """Advice added to a field's line when it differs."""
 
+# The networks are only comparable once they read the same env through the same catalog.
 MODEL_PREREQUISITES = ("env", "env_config", "catalog_class")
-"""Fields that must match before the two networks are compared."""
 
+# Keys RLlib copies from training(...) into config.model_config, so compared as fields.
 MODEL_KEYS_COMPARED_ALONE = ("double_q", "dueling", "epsilon")
-"""Keys RLlib copies from ``training(...)`` into ``config.model_config``: compared as fields."""
 
 
 def _plain(value: Any) -> Any:
@@ -115,7 +108,6 @@ def _plain(value: Any) -> Any:
 
 
 def _model_config(config: AlgorithmConfig) -> dict[str, Any]:
-    """The config's model config as the catalog reads it, sequences as lists."""
     return {
         key: _plain(value)
         for key, value in config.model_config.items()
@@ -124,11 +116,7 @@ def _model_config(config: AlgorithmConfig) -> dict[str, Any]:
 
 
 def _model_mismatch(answer: AlgorithmConfig, expected: AlgorithmConfig) -> str | None:
-    """Why the answer's network differs from the course's, or None if they are the same.
-
-    The modules are built (without Ray) and compared layer by layer, so two model configs that
-    build the same network (one leaves out an activation whose default is the same) match.
-    """
+    """Why the answer's network differs from the course's, or None if it does not."""
     try:
         mine = module_of_config(answer)
     except Exception as error:  # RLlib and the catalog raise many types for a bad model.
@@ -137,23 +125,25 @@ def _model_mismatch(answer: AlgorithmConfig, expected: AlgorithmConfig) -> str |
             f"{error}). Hint: .rl_module(rl_module_spec=RLModuleSpec(catalog_class="
             "DictDQNCatalog), model_config={...}), or course_utils.models.configure_model."
         )
+    # Networks, not model configs, are compared: one that leaves out a default builds the same.
     if str(mine) == str(module_of_config(expected)):
         return None
     # Keys the answer leaves out read as RLlib's defaults, as the catalog reads them.
     defaults = dataclasses.asdict(DefaultModelConfig())
     ours, yours = _model_config(expected), _model_config(answer)
     known = defaults | ours
-    differing = [
+    changed = [
         f"model_config[{key!r}]: yours {value!r}, expected "
         + (repr(ours[key]) if key in ours else "no such key")
         for key, value in yours.items()
         if key not in known or value != known[key]
-    ] or [
+    ]
+    missing = [
         f"model_config[{key!r}]: not set in yours, expected {value!r}"
         for key, value in ours.items()
         if key not in yours and (key not in defaults or value != defaults[key])
     ]
-    listed = "; ".join(differing) or "the model configs match, but the networks do not"
+    listed = "; ".join(changed or missing) or "the model configs match, but the networks do not"
     return (
         f"the network differs from the course's: {listed}. Hint: model_config takes "
         "branch_hiddens and trunk_hiddens (the dict encoder's widths) and head_fcnet_hiddens "
@@ -164,11 +154,8 @@ def _model_mismatch(answer: AlgorithmConfig, expected: AlgorithmConfig) -> str |
 
 
 def config_mismatches(answer: AlgorithmConfig, settings: DQNSettings) -> list[str]:
-    """One line per field where ``answer`` differs from ``build_config(settings)``.
-
-    Each line names the field, both values, the settings it comes from and the call of the
-    chain that sets it. Empty: the two configs train the same run.
-    """
+    """One line per field where ``answer`` differs from ``build_config(settings)``, then one
+    for the network; empty if the two configs train the same run."""
     expected = build_config(settings)
     lines, differing = [], set()
     for field in COMPARED_FIELDS:
@@ -182,7 +169,6 @@ def config_mismatches(answer: AlgorithmConfig, settings: DQNSettings) -> list[st
             note = FIELD_NOTES.get(field.name)
             lines.append(f"{line}. {note}" if note else line)
             differing.add(field.name)
-    # The networks are only comparable once they read the same env through the same catalog.
     if differing.isdisjoint(MODEL_PREREQUISITES):
         problem = _model_mismatch(answer, expected)
         if problem is not None:
@@ -191,16 +177,7 @@ def config_mismatches(answer: AlgorithmConfig, settings: DQNSettings) -> list[st
 
 
 def check_dqn_config(answer: Any, *, exercise: str, settings: DQNSettings) -> AlgorithmConfig:
-    """Exercise 4.1: the ``DQNConfig()`` chain for ``settings``, as ``build_config`` writes it.
-
-    Args:
-        answer: The learner's config, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.1"``.
-        settings: The run's settings, which both configs are written from.
-
-    Returns:
-        The answer if right, else ``build_config(settings)``.
-    """
+    """Exercise 4.1: the ``DQNConfig()`` chain for ``settings``, as ``build_config`` writes it."""
 
     def check(config: Any) -> str:
         if isinstance(config, type) and issubclass(config, AlgorithmConfig):
@@ -233,20 +210,16 @@ def check_dqn_config(answer: Any, *, exercise: str, settings: DQNSettings) -> Al
 
 # --- Exercise 4.2: an epsilon schedule ------------------------------------------------------
 
+# Exercise 4.2's constraints: epsilon is down to EPSILON_TARGET by DECAY_FRACTION of
+# max_env_steps, and never below EPSILON_FLOOR (some exploration is always kept).
 EPSILON_FLOOR = 0.01
-"""Exercise 4.2: epsilon must never fall below this (some exploration is always kept)."""
 EPSILON_TARGET = 0.05
-"""Exercise 4.2: epsilon must be at most this by :data:`DECAY_FRACTION` of the budget."""
 DECAY_FRACTION = 0.25
-"""Exercise 4.2: the share of ``max_env_steps`` by which epsilon must be down to the target."""
 
 
 def epsilon_values(schedule: Any, timesteps: Any) -> np.ndarray:
-    """Epsilon at each timestep, as RLlib's ``Scheduler`` computes it from ``schedule``.
-
-    Raises:
-        ValueError: If RLlib rejects the schedule's format.
-    """
+    """Epsilon at each timestep, as RLlib's ``Scheduler`` computes it from ``schedule``; raises
+    ``ValueError`` if RLlib rejects the schedule's format."""
     Scheduler.validate(
         fixed_value_or_schedule=schedule, setting_name="epsilon", description="epsilon"
     )
@@ -255,29 +228,15 @@ def epsilon_values(schedule: Any, timesteps: Any) -> np.ndarray:
 
 
 def reference_epsilon_schedule(settings: DQNSettings) -> list[tuple[int, float]]:
-    """A schedule meeting Exercise 4.2's constraints: 1.0 down to 0.05, then kept there."""
+    """Exercise 4.2's reference: 1.0 down to 0.05 by a quarter of the budget, then kept there."""
     return [(0, 1.0), (max(1, int(DECAY_FRACTION * settings.max_env_steps)), EPSILON_TARGET)]
 
 
 def check_epsilon_schedule(
     answer: Any, *, exercise: str, settings: DQNSettings
 ) -> list[tuple[int, float]]:
-    """Exercise 4.2: an epsilon schedule in RLlib's format that meets three constraints.
-
-    The schedule is a list of ``(env_step, epsilon)`` pairs (RLlib interpolates linearly and
-    keeps the last value). It must start fully random (1.0 at step 0), never increase, be
-    down to at most :data:`EPSILON_TARGET` by ``DECAY_FRACTION * settings.max_env_steps``, and
-    never go below :data:`EPSILON_FLOOR`. RLlib's own ``Scheduler`` computes the values, so a
-    schedule RLlib would reject is rejected here too.
-
-    Args:
-        answer: The learner's schedule, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.2"``.
-        settings: The run's settings; the deadline is a share of their ``max_env_steps``.
-
-    Returns:
-        The answer if right, else :func:`reference_epsilon_schedule`.
-    """
+    """Exercise 4.2: ``(env_step, epsilon)`` pairs from 1.0 down, within the constraints above,
+    read by RLlib's own ``Scheduler`` (so a schedule RLlib rejects is rejected here too)."""
     deadline = reference_epsilon_schedule(settings)[1][0]
 
     def check(schedule: Any) -> str:
@@ -307,12 +266,8 @@ def check_epsilon_schedule(
         )
         probe = np.linspace(0, 2 * settings.max_env_steps, 201).round()
         probe = np.unique(np.concatenate([probe, steps, [deadline]]))
-        values = run_learner(
-            epsilon_values,
-            list(schedule),
-            probe,
-            failure="RLlib cannot use this schedule ({error}).",
-        )
+        failure = "RLlib cannot use this schedule ({error})."
+        values = run_learner(epsilon_values, list(schedule), probe, failure=failure)
         require(
             math.isclose(values[0], 1.0),
             f"Epsilon starts at {values[0]:g}; before the network knows anything the agent "
@@ -357,9 +312,8 @@ def sampled_per_training_step(settings: DQNSettings) -> int:
 def updates_per_training_step(settings: DQNSettings) -> int:
     """Learner updates DQN runs after each sampling round, by RLlib's ``calculate_rr_weights``.
 
-    Raises:
-        ValueError: If the settings make RLlib sample several rounds per update instead
-            (``training_intensity`` below the native ratio), which the exercise excludes.
+    Raises ``ValueError`` if RLlib samples several rounds per update instead (a
+    ``training_intensity`` below the native ratio), which the exercise excludes.
     """
     store_weight, train_weight = calculate_rr_weights(build_config(settings))
     if store_weight != 1:
@@ -371,16 +325,7 @@ def updates_per_training_step(settings: DQNSettings) -> int:
 
 
 def check_updates_per_training_step(answer: Any, *, exercise: str, settings: DQNSettings) -> int:
-    """Exercise 4.3: the learner updates per DQN training step implied by the settings.
-
-    Args:
-        answer: The learner's count, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.3"``.
-        settings: The run's settings, from which RLlib computes the count.
-
-    Returns:
-        The answer if right, else the count RLlib computes.
-    """
+    """Exercise 4.3: the learner updates per DQN training step implied by the settings."""
     expected = updates_per_training_step(settings)
     per_round = sampled_per_training_step(settings)
     intensity, batch = settings.training_intensity, settings.minibatch_size
@@ -427,21 +372,22 @@ def check_updates_per_training_step(answer: Any, *, exercise: str, settings: DQN
 # --- Exercise 4.4: reading a result dict -------------------------------------------------------
 
 
-def reference_result_reader(result: Mapping[str, Any]) -> tuple[int, float]:
-    """Exercise 4.4's reference: lifetime env steps and the greedy evaluation's mean return.
+def _evaluation(result: Mapping[str, Any]) -> Mapping[str, Any]:
+    """The evaluation's env runner metrics; empty for an iteration that did not evaluate."""
+    return result.get(EVALUATION_RESULTS, {}).get(ENV_RUNNER_RESULTS, {})
 
-    The return is NaN when the result holds no evaluation (an iteration that did not
-    evaluate, or a config without ``.evaluation(...)``).
-    """
+
+def reference_result_reader(result: Mapping[str, Any]) -> tuple[int, float]:
+    """Exercise 4.4's reference: lifetime env steps and the greedy evaluation's mean return,
+    NaN when the result holds no evaluation."""
     steps = int(result[ENV_RUNNER_RESULTS][NUM_ENV_STEPS_SAMPLED_LIFETIME])
-    evaluation = result.get(EVALUATION_RESULTS, {}).get(ENV_RUNNER_RESULTS, {})
-    return steps, float(evaluation.get(EPISODE_RETURN_MEAN, math.nan))
+    return steps, float(_evaluation(result).get(EPISODE_RETURN_MEAN, math.nan))
 
 
 def _runner_metrics(
     return_mean: float, return_max: float, episodes: int, steps: int, lifetime: int
 ) -> dict[str, Any]:
-    """An env runner group's metrics as a result dict holds them (those the checker reads)."""
+    """An env runner group's metrics in a result dict, those the checker reads."""
     return {
         EPISODE_RETURN_MEAN: return_mean,
         EPISODE_RETURN_MAX: return_max,
@@ -482,7 +428,7 @@ NO_EVALUATION = (
 
 
 def _check_reading(pair: Any, result: Mapping[str, Any]) -> None:
-    """Raises an :class:`ExerciseError` naming the slip if ``pair`` is not ``result``'s reading."""
+    """Raises an :class:`ExerciseError` naming the slip unless ``pair`` reads ``result``."""
     require(
         isinstance(pair, tuple | list) and len(pair) == 2,
         f"It returned {describe(pair)}; expected a pair (env_steps, greedy_return).",
@@ -498,12 +444,11 @@ def _check_reading(pair: Any, result: Mapping[str, Any]) -> None:
         not (math.isclose(steps, want_greedy) and math.isclose(greedy, want_steps)),
         "The pair is the wrong way round: (env_steps, greedy_return).",
     )
-    runners = result[ENV_RUNNER_RESULTS]
-    evaluation = result.get(EVALUATION_RESULTS, {}).get(ENV_RUNNER_RESULTS, {})
-    evaluation_steps = [
-        evaluation.get(NUM_ENV_STEPS_SAMPLED),
-        evaluation.get(NUM_ENV_STEPS_SAMPLED_LIFETIME),
-    ]
+    runners, evaluation = result[ENV_RUNNER_RESULTS], _evaluation(result)
+    evaluation_steps = (
+        "counts the evaluation's env steps; training's are "
+        "result[ENV_RUNNER_RESULTS][NUM_ENV_STEPS_SAMPLED_LIFETIME]."
+    )
     step_slips = [
         (
             runners[NUM_ENV_STEPS_SAMPLED],
@@ -511,13 +456,9 @@ def _check_reading(pair: Any, result: Mapping[str, Any]) -> None:
             f"NUM_ENV_STEPS_SAMPLED_LIFETIME ({want_steps}).",
         ),
         *(
-            (
-                count,
-                "counts the evaluation's env steps; training's are "
-                "result[ENV_RUNNER_RESULTS][NUM_ENV_STEPS_SAMPLED_LIFETIME].",
-            )
-            for count in evaluation_steps
-            if count is not None
+            (evaluation[key], evaluation_steps)
+            for key in (NUM_ENV_STEPS_SAMPLED, NUM_ENV_STEPS_SAMPLED_LIFETIME)
+            if evaluation.get(key) is not None
         ),
     ]
     hint = known_slip(steps, want_steps, step_slips) or (
@@ -549,21 +490,8 @@ def _check_reading(pair: Any, result: Mapping[str, Any]) -> None:
 def check_result_reader(
     answer: Any, *, exercise: str, results: Sequence[Mapping[str, Any]] = ()
 ) -> Callable[[Mapping[str, Any]], tuple[int, float]]:
-    """Exercise 4.4: a function ``result -> (env_steps, greedy_return)`` for ``algo.train()``.
-
-    Runs the function on ``results`` (the notebook's own loop) and on
-    :data:`CAPTURED_RESULTS`, and names the usual slips: the training return (exploration on)
-    instead of the evaluation's, this iteration's env steps instead of the lifetime count,
-    the evaluation runners' steps, a result without evaluation that raises or gives no NaN.
-
-    Args:
-        answer: The learner's function, or None.
-        exercise: The exercise's name as the notebook shows it, e.g. ``"Exercise 4.4"``.
-        results: Real result dicts to try it on as well.
-
-    Returns:
-        The answer if right, else :func:`reference_result_reader`.
-    """
+    """Exercise 4.4: a function ``result -> (env_steps, greedy_return)`` for ``algo.train()``,
+    tried on ``results`` (the notebook's loop's) and on :data:`CAPTURED_RESULTS`."""
 
     def check(function: Any) -> str:
         require(

@@ -2,22 +2,11 @@
 
 Notebook 04 continues with this agent when the learner's own run did not solve the dict
 CartPole (fast mode never does) or was skipped, so the rest of the notebook still has a
-trained agent to evaluate, restore, export and watch. The folder holds:
-
-- :data:`POLICY`, ``policy.pt``: the greedy Q-network in
-  :func:`course_utils.deployment.export_policy`'s format (loads with PyTorch alone);
-- :data:`CHECKPOINT`, ``checkpoint/``: the algorithm's RLlib checkpoint at the end of the same
-  run, without the course's replay buffer (its 50,000 slots are preallocated, about 2.9 MB
-  however few are filled; ``agent.json``'s ``checkpoint_leaves_out`` names the state left
-  out), restored with :func:`course_utils.training.restore` or RLlib's
-  ``Algorithm.from_checkpoint``: it acts as trained and would train on from an empty
-  buffer, as RLlib's own DQN always does;
-- :data:`INFO`, ``agent.json``: the settings, how the run ended, the versions it was made with.
-
-``scripts/make_pretrained.py`` makes all three (``.venv/bin/python scripts/make_pretrained.py``);
-``tests/test_pretrained.py`` checks that the policy solves and that the checkpoint restores to
-the same actions. This module imports neither Ray nor torch (so it cannot import the replay
-state's key from :mod:`course_utils.dqn`: the script that leaves it out does).
+trained agent to evaluate, restore, export and watch: :data:`POLICY`, :data:`CHECKPOINT` and
+:data:`INFO`, which ``scripts/make_pretrained.py`` makes. ``tests/test_pretrained.py`` checks
+that the policy solves and that the checkpoint restores to the same actions. This module
+imports neither Ray nor torch (so it cannot import the replay state's key from
+:mod:`course_utils.dqn`: the script that leaves it out does).
 """
 
 from __future__ import annotations
@@ -30,13 +19,19 @@ DIRECTORY = Path(__file__).resolve().parent
 """The folder of the shipped agent."""
 
 POLICY = DIRECTORY / "policy.pt"
-"""The shipped greedy policy, :func:`course_utils.deployment.load_policy` reads it."""
+"""The greedy Q-network in :func:`course_utils.deployment.export_policy`'s format (loads with
+PyTorch alone, :func:`course_utils.deployment.load_policy`)."""
 
 CHECKPOINT = DIRECTORY / "checkpoint"
-"""The shipped RLlib checkpoint of the same agent."""
+"""The algorithm's RLlib checkpoint at the end of the same run, restored with
+:func:`course_utils.training.restore` or ``Algorithm.from_checkpoint``. It leaves out the
+course's replay buffer (its 50,000 slots are preallocated, about 2.9 MB however few are
+filled; ``agent.json``'s ``checkpoint_leaves_out`` names the state left out): it acts as
+trained and would train on from an empty buffer, as RLlib's own DQN always does."""
 
 INFO = DIRECTORY / "agent.json"
-"""What the shipped agent is: settings, run summary, versions, the command that made it."""
+"""What the shipped agent is: settings, how the run ended, the versions and command that
+made it."""
 
 
 def info() -> dict[str, Any]:
