@@ -14,9 +14,15 @@ that loads and runs a policy never imports Ray.
 
 from __future__ import annotations
 
+import ast
+import contextlib
 import copy
 import dataclasses
+import io
 import json
+import os
+import pickletools
+import re
 import timeit
 import zipfile
 from collections.abc import Callable, Mapping, Sequence
@@ -409,11 +415,426 @@ class TorchPolicy:
         return int(self(tree.map_structure(lambda spec: batch[spec.path], self._expected))[0])
 
 
+# --- vetting a policy file before torch reads it ------------------------------------------
+#
+# torch.export.load (torch 2.13) runs code from the file in several places, and has no safe
+# mode of its own (its signature, torch/export/__init__.py:283-288, takes no weights_only):
+# - data/sample_inputs/model.pt is read by torch.load(weights_only=True) and, if that fails,
+#   again with weights_only=False (torch/_export/serde/serialize.py:437-441): a pickle of
+#   os.system fails the first and runs in the second;
+# - weights and constants whose config says use_pickle go through torch.load(weights_only=
+#   False) (torch/export/pt2_archive/_package.py:891-892, 949-950), opaque constants through
+#   pickle.loads (:978), custom objects through torch._C._pickle_load_obj (:972), and
+#   data/aotinductor/ holds compiled code that is loaded and run (:1146-1160, _load_aoti);
+# - models/model.json is not a pickle, but its symbolic shapes go to sympy.sympify, which
+#   evaluates them as Python (serialize.py:2412), its guards_code is exec'd as the body of a
+#   function when the program's module is made (torch/export/_unlift.py:198-212), its forward
+#   argument names and attribute paths become Python source (torch/fx/graph.py:254-262), and a
+#   node's target is looked up by getattr from ``torch`` (serialize.py:2344-2367), which
+#   reaches os.system through torch.serialization.os.
+# So every member is vetted against what export_policy writes before torch sees the file,
+# torch then reads exactly the bytes that were vetted, and TORCH_FORCE_WEIGHTS_ONLY_LOAD
+# (torch/serialization.py:1481-1494) makes every torch.load inside weights_only as well.
+
+_POLICY_MEMBERS = re.compile(
+    r"archive_format|archive_version|byteorder|version|\.data/version|\.data/serialization_id"
+    r"|extra/metadata\.json|models/model\.json|data/sample_inputs/model\.pt"
+    r"|data/weights/model_weights_config\.json|data/weights/weight_\d+"
+    r"|data/constants/model_constants_config\.json|data/constants/tensor_\d+"
+)
+"""The members ``torch.export.save`` writes for one program with plain tensors (no AOTInductor
+code, no pickled tensor subclasses, no custom objects), relative to the archive's folder."""
+
+_REQUIRED_MEMBERS = (
+    "archive_format",
+    "archive_version",
+    "models/model.json",
+    "data/sample_inputs/model.pt",
+    "data/weights/model_weights_config.json",
+    "data/constants/model_constants_config.json",
+    "extra/metadata.json",
+)
+
+_TENSOR_PICKLE_MEMBERS = re.compile(
+    r"data\.pkl|\.format_version|\.storage_alignment|byteorder|version|\.data/version"
+    r"|\.data/serialization_id|data/\d+"
+)
+"""The members of a ``torch.save`` zip of plain tensors. A TorchScript zip (``constants.pkl``,
+``code/``), which ``torch.load`` hands to ``torch.jit.load``, is not among them."""
+
+_PICKLE_GLOBALS = frozenset(
+    {
+        "collections OrderedDict",
+        "torch._utils _rebuild_tensor_v2",
+        *(
+            f"torch {kind}Storage"
+            for kind in ("Float", "Double", "Half", "BFloat16", "Long", "Int", "Short")
+        ),
+        *(f"torch {kind}Storage" for kind in ("Char", "Byte", "Bool")),
+    }
+)
+"""What the pickle of a course policy's sample inputs imports (read off exported files): the
+rebuild of a tensor, its storage type (one per dtype an observation key can have), and the
+dict of backward hooks a tensor is pickled with."""
+
+_PICKLE_OPCODES = frozenset(
+    {
+        "PROTO", "FRAME", "STOP", "MARK", "GLOBAL", "STACK_GLOBAL", "REDUCE", "BINPERSID",
+        "EMPTY_TUPLE", "TUPLE", "TUPLE1", "TUPLE2", "TUPLE3", "EMPTY_DICT", "SETITEM",
+        "SETITEMS", "EMPTY_LIST", "APPEND", "APPENDS", "BINPUT", "LONG_BINPUT", "MEMOIZE",
+        "BINGET", "LONG_BINGET", "BININT", "BININT1", "BININT2", "LONG1", "BINFLOAT",
+        "BINUNICODE", "SHORT_BINUNICODE", "BINUNICODE8", "NEWTRUE", "NEWFALSE", "NONE",
+    }
+)  # fmt: skip
+"""The opcodes such a pickle needs: no BUILD, INST, OBJ or NEWOBJ (which build or call
+objects by other paths than a vetted import), no extension registry, no out-of-band buffers."""
+
+_MEMO_OPCODES = frozenset({"BINPUT", "LONG_BINPUT", "MEMOIZE"})
+_STRING_OPCODES = frozenset({"BINUNICODE", "SHORT_BINUNICODE", "BINUNICODE8", "UNICODE"})
+
+_NAME = re.compile(r"[A-Za-z0-9_.+\-]*")
+"""A plain string of the program's JSON: a name, a dotted path, a number, a version."""
+
+_ATEN_TARGET = re.compile(r"torch\.ops\.aten\.[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*")
+_OTHER_TARGET = re.compile(
+    r"_operator\.(getitem|add|sub|mul|floordiv|truediv|mod|neg|eq|ne|lt|le|gt|ge|and_|or_)"
+    r"|torch\.sym_(int|float|max|min|not|sqrt)"
+)
+"""Element access and the arithmetic of sizes, which a graph calls besides aten operators."""
+
+_SYMPY_NAMES = frozenset({"Symbol", "Integer", "Add", "Mul", "Max", "Min", "Mod", "FloorDiv"})
+_SYMBOL = re.compile(r"[a-z]+[0-9]+")
+_WORD = re.compile(r"[A-Za-z0-9_]+")
+_SYMPY_FLAGS = frozenset({"positive", "integer", "real", "nonnegative", "finite"})
+
+_NODE_METADATA = frozenset({"stack_trace", "nn_module_stack", "torch_fn", "source_fn_stack"})
+"""The metadata keys a node of an exported course network has; ``custom`` (JSON turned into
+code comments) and the rest are refused."""
+
+_FREE_TEXT = frozenset({"stack_trace", "nn_module_stack", "torch_fn", "source_fn_stack"})
+_SHAPE_METHODS = frozenset({"size", "stride", "storage_offset", "dim"})
+
+
+class UnsafePolicyError(ValueError):
+    """A policy file that holds something :func:`export_policy` never writes, refused unread.
+
+    Such a member could run code when torch loads it (a pickle, compiled code, Python source
+    in the program), so :func:`load_policy` refuses the whole file before torch reads any of
+    it. The message names the file and the member.
+    """
+
+
+def _refuse(path: Path, member: str, reason: str) -> UnsafePolicyError:
+    return UnsafePolicyError(
+        f"{path} is not a policy file the course wrote: its member {member} {reason}. It was "
+        "not loaded, since loading it could run code from the file. Fix: load only policy "
+        "files you made or trust; re-export a module you trained with "
+        "course_utils.deployment.export_policy (python -m course_utils train writes "
+        "DIR/policy.pt)."
+    )
+
+
+def _unreadable(path: Path, reason: str) -> ValueError:
+    return ValueError(
+        f"{path} is not a readable policy file ({reason}). Export it again with "
+        "course_utils.deployment.export_policy or the train command."
+    )
+
+
+def _zip_records(data: bytes) -> tuple[str, dict[str, bytes]]:
+    """The folder of a torch zip and its records as torch's own reader reads them.
+
+    Raises:
+        ValueError: If Python's and torch's zip readers disagree, a name is repeated, or the
+            records are not all in one folder (what torch writes).
+    """
+    if data[:4] != b"PK\x03\x04":  # What torch.load looks at to choose zip over pickle.
+        raise ValueError("it does not start as a zip archive")
+    with zipfile.ZipFile(io.BytesIO(data)) as archive:
+        names = archive.namelist()
+    folders = {name.split("/", 1)[0] for name in names}
+    if len(names) != len(set(names)) or len(folders) != 1 or any("/" not in n for n in names):
+        raise ValueError(f"its members {names[:8]} are not one folder of distinct names")
+    folder = folders.pop()
+    reader = torch._C.PyTorchFileReader(io.BytesIO(data))
+    records = sorted(reader.get_all_records())
+    if records != sorted(name[len(folder) + 1 :] for name in names):
+        raise ValueError("torch's zip reader sees other members than Python's")
+    return folder, {record: reader.get_record(record) for record in records}
+
+
+def _vet_pickle(data: bytes) -> str | None:
+    """Why a pickle could run code (an import or opcode outside the allow-lists), or None.
+
+    It walks the opcodes with ``pickletools.genops`` and unpickles nothing.
+    """
+    memo: dict[int, str | None] = {}
+    pushed: list[str | None] = []  # What the last opcodes pushed (None: not a string).
+    try:
+        for opcode, argument, _ in pickletools.genops(data):
+            name = opcode.name
+            if name not in _PICKLE_OPCODES:
+                return f"holds a pickle with the opcode {name}, which a policy never uses"
+            if name in _MEMO_OPCODES:
+                memo[len(memo) if name == "MEMOIZE" else argument] = pushed[-1] if pushed else None
+                continue
+            if name == "GLOBAL":
+                imported = argument
+            elif name == "STACK_GLOBAL":
+                if len(pushed) < 2 or None in pushed[-2:]:
+                    return "holds a pickle that imports a name it computes"
+                imported = f"{pushed[-2]} {pushed[-1]}"
+            else:
+                imported = None
+            if imported is not None and imported not in _PICKLE_GLOBALS:
+                return f"holds a pickle that imports {imported.replace(' ', '.')}"
+            if name in _STRING_OPCODES:
+                pushed.append(argument)
+            elif name in {"BINGET", "LONG_BINGET"}:
+                pushed.append(memo.get(argument))
+            else:
+                pushed.append(None)
+            del pushed[:-2]
+    except Exception as error:  # genops raises ValueError and others on a damaged pickle.
+        return f"holds a damaged pickle ({type(error).__name__}: {error})"
+    return None
+
+
+def _vet_tensor_pickle(data: bytes) -> str | None:
+    """Why a ``torch.save`` zip of tensors could run code, or None."""
+    try:
+        folder, records = _zip_records(data)
+    except Exception as error:
+        return f"is not a torch zip of tensors ({error})"
+    for record in records:
+        if not _TENSOR_PICKLE_MEMBERS.fullmatch(record):
+            return f"holds {folder}/{record}, which a zip of tensors never has"
+    if "data.pkl" not in records:
+        return "lacks data.pkl, the pickle of its tensors"
+    reason = _vet_pickle(records["data.pkl"])
+    return None if reason is None else f"(its {folder}/data.pkl) {reason}"
+
+
+def _strings(value: Any, key: str = "") -> Any:
+    """Every (key, string) in a parsed JSON document: dict keys and string values."""
+    if isinstance(value, dict):
+        for inner_key, inner in value.items():
+            yield key, inner_key
+            yield from _strings(inner, inner_key)
+    elif isinstance(value, list):
+        for inner in value:
+            yield from _strings(inner, key)
+    elif isinstance(value, str):
+        yield key, value
+
+
+_SYMPY_NODES = (ast.Expression, ast.Load, ast.keyword, ast.BinOp, ast.UnaryOp)
+_SYMPY_NODES += (ast.Add, ast.Sub, ast.Mult, ast.USub, ast.Call, ast.Name, ast.Constant)
+_GUARD_NODES = (ast.Expression, ast.Load, ast.Compare, ast.BoolOp, ast.BinOp, ast.UnaryOp)
+_GUARD_NODES += (ast.Eq, ast.NotEq, ast.Lt, ast.LtE, ast.Gt, ast.GtE, ast.And, ast.Or)
+_GUARD_NODES += (ast.Add, ast.Sub, ast.Mult, ast.USub, ast.Not, ast.Subscript)
+_GUARD_NODES += (ast.Call, ast.Attribute, ast.Name, ast.Constant)
+
+
+def _plain_constant(value: Any, strings: re.Pattern[str]) -> bool:
+    """A number, a truth value, or a string of the given pattern."""
+    if isinstance(value, str):
+        return bool(strings.fullmatch(value))
+    return isinstance(value, bool | int)
+
+
+def _sympy_node_is_safe(node: ast.AST) -> bool:
+    """One node of a symbolic size: sums and products of symbols, numbers, named functions."""
+    if isinstance(node, ast.Call):
+        return (
+            isinstance(node.func, ast.Name)
+            and node.func.id in _SYMPY_NAMES
+            and all(keyword.arg in _SYMPY_FLAGS for keyword in node.keywords)
+        )
+    if isinstance(node, ast.Name):
+        return node.id in _SYMPY_NAMES or bool(_SYMBOL.fullmatch(node.id))
+    if isinstance(node, ast.Constant):
+        return _plain_constant(node.value, _SYMBOL)
+    return isinstance(node, _SYMPY_NODES)
+
+
+def _guard_node_is_safe(node: ast.AST) -> bool:
+    """One node of a guard: comparisons of the inputs' sizes (``L[...].size()[0]``), numbers."""
+    if isinstance(node, ast.Call):
+        return isinstance(node.func, ast.Attribute) and not node.args and not node.keywords
+    if isinstance(node, ast.Attribute):
+        return node.attr in _SHAPE_METHODS
+    if isinstance(node, ast.Name):
+        return node.id == "L"
+    if isinstance(node, ast.Constant):
+        return _plain_constant(node.value, _WORD)
+    return isinstance(node, _GUARD_NODES)
+
+
+def _vet_sympy(text: str) -> str | None:
+    """Why a symbolic size (given to ``sympy.sympify``, which evaluates it) is unsafe, or None.
+
+    A genuine one reads ``Symbol('s22', positive=True, integer=True)``.
+    """
+    unsafe = f"has the symbolic size {text[:80]!r}, which sympy would run as Python"
+    try:
+        parsed = ast.parse(text, mode="eval")
+    except SyntaxError:
+        return unsafe
+    return None if all(map(_sympy_node_is_safe, ast.walk(parsed))) else unsafe
+
+
+def _vet_guard(text: str) -> str | None:
+    """Why a guard (``exec``'d when the module is made) is unsafe, or None.
+
+    A genuine one reads ``L['observations']['pole'].size()[0] == L['observations']['cart']
+    .size()[0]``: comparisons of sizes of the inputs.
+    """
+    unsafe = f"has the guard {text[:80]!r}, which is Python torch would run"
+    if any(char in text for char in '#\\"') or not text.isprintable():
+        return unsafe
+    try:
+        parsed = ast.parse(text, mode="eval")
+    except SyntaxError:
+        return unsafe
+    return None if all(map(_guard_node_is_safe, ast.walk(parsed))) else unsafe
+
+
+def _vet_treespec(text: str) -> str | None:
+    """Why a pytree spec (its keys become names in Python source) is unsafe, or None."""
+    try:
+        spec = json.loads(text)
+    except ValueError:
+        return "has an input or output spec that is not JSON"
+    for key, value in _strings(spec):
+        if key == "context" and value != "null":
+            try:
+                keys = json.loads(value)
+            except ValueError:
+                return "has an input or output spec whose keys are not JSON"
+            if not all(_NAME.fullmatch(str(inner)) for _, inner in _strings(keys)):
+                return f"has input or output keys {value[:80]!r} that are not plain names"
+        elif not _NAME.fullmatch(value):
+            return f"has the input or output spec entry {value[:80]!r}"
+    return None
+
+
+def _vet_program(program: Any) -> str | None:
+    """Why the program's JSON (``models/model.json``) could run code, or None.
+
+    Every string of it is a plain name (what becomes Python source or a ``getattr`` path),
+    except the fields that hold other text, each checked for what it is: node targets (aten
+    operators only), symbolic sizes, guards, pytree specs, and the free text of a node's
+    metadata (comments, without line breaks but the stack trace's).
+    """
+    for key, value in _strings(program):
+        if key in {"target", "as_operator"}:
+            if not (_ATEN_TARGET.fullmatch(value) or _OTHER_TARGET.fullmatch(value)):
+                return f"calls {value[:80]!r}, which is not a PyTorch tensor operator"
+        elif key == "metadata" and value not in _NODE_METADATA:
+            return f"has node metadata {value[:80]!r}, which a course network never has"
+        elif key == "expr_str":
+            if reason := _vet_sympy(value):
+                return reason
+        elif key == "guards_code":
+            if reason := _vet_guard(value):
+                return reason
+        elif key in {"in_spec", "out_spec"}:
+            if reason := _vet_treespec(value):
+                return reason
+        elif key in _FREE_TEXT:
+            lines = value.split("\n") if key == "stack_trace" else [value]
+            if not all(line.isprintable() for line in lines):
+                return f"has {key} text with control characters, {value[:80]!r}"
+        elif not _NAME.fullmatch(value):
+            return f"has the string {value[:80]!r} under {key!r}, where a name belongs"
+    return None
+
+
+def _vet_payload_config(config: Any, prefix: str) -> str | None:
+    """Why a weights or constants config could make torch unpickle a member, or None."""
+    if not isinstance(config, dict) or not isinstance(config.get("config"), dict):
+        return "is not a config of tensors"
+    for fqn, entry in config["config"].items():
+        if not isinstance(entry, dict) or entry.get("use_pickle") is not False:
+            return f"has {str(fqn)[:80]!r} stored as a pickle (use_pickle), not as raw tensor bytes"
+        if not re.fullmatch(rf"{prefix}\d+", str(entry.get("path_name"))):
+            return f"has {str(fqn)[:80]!r} in the member {str(entry.get('path_name'))[:80]!r}"
+    for _, value in _strings(config):
+        if not _NAME.fullmatch(value):
+            return f"has the string {value[:80]!r}, where a name belongs"
+    return None
+
+
+def _vetted_archive(path: Path, data: bytes) -> None:
+    """Refuses a policy file holding anything that could run code when torch loads it.
+
+    Raises:
+        ValueError: If the file is not a torch.export archive.
+        UnsafePolicyError: If a member is not what :func:`export_policy` writes.
+    """
+    try:
+        folder, records = _zip_records(data)
+    except Exception as error:
+        raise _unreadable(path, f"{type(error).__name__}: {error}") from error
+    missing = [name for name in _REQUIRED_MEMBERS if name not in records]
+    if missing:
+        raise _unreadable(path, f"it lacks {missing}, which every torch.export file has")
+    for record in records:
+        if not _POLICY_MEMBERS.fullmatch(record):
+            raise _refuse(path, f"{folder}/{record}", "is not one export_policy writes")
+
+    def member_json(record: str) -> Any:
+        try:
+            return json.loads(records[record])
+        except ValueError as error:
+            raise _refuse(path, f"{folder}/{record}", f"is not JSON ({error})") from error
+
+    checks = {
+        "data/sample_inputs/model.pt": _vet_tensor_pickle(records["data/sample_inputs/model.pt"]),
+        "models/model.json": _vet_program(member_json("models/model.json")),
+        "data/weights/model_weights_config.json": _vet_payload_config(
+            member_json("data/weights/model_weights_config.json"), "weight_"
+        ),
+        "data/constants/model_constants_config.json": _vet_payload_config(
+            member_json("data/constants/model_constants_config.json"), "tensor_"
+        ),
+    }
+    for record, reason in checks.items():
+        if reason is not None:
+            raise _refuse(path, f"{folder}/{record}", reason)
+
+
+_FORCE_WEIGHTS_ONLY = "TORCH_FORCE_WEIGHTS_ONLY_LOAD"
+
+
+@contextlib.contextmanager
+def _weights_only_loads() -> Any:
+    """Makes every ``torch.load`` weights-only meanwhile, whatever its caller passes."""
+    previous = os.environ.get(_FORCE_WEIGHTS_ONLY)
+    os.environ[_FORCE_WEIGHTS_ONLY] = "1"
+    try:
+        yield
+    finally:
+        if previous is None:
+            del os.environ[_FORCE_WEIGHTS_ONLY]
+        else:
+            os.environ[_FORCE_WEIGHTS_ONLY] = previous
+
+
 def load_policy(path: str | Path) -> TorchPolicy:
     """Loads a policy file written by :func:`export_policy`; imports torch only.
 
+    The file is vetted before torch reads any of it: a ``torch.export`` archive holds pickles
+    and Python source that ``torch.export.load`` runs, so a shared ``policy.pt`` could run any
+    code. Only the members :func:`export_policy` writes are accepted, each checked for what it
+    is (the pickle's opcodes walked without unpickling it, the program's strings read as
+    names, operators, sizes and guards); anything else is refused unread.
+
     Raises:
         FileNotFoundError: If there is no such file.
+        UnsafePolicyError: (a ValueError) If the file holds a member export_policy never
+            writes, which could run code when loaded.
         ValueError: If the file is not a course policy, is corrupt, or is of an older format.
     """
     path = Path(path)
@@ -422,21 +843,21 @@ def load_policy(path: str | Path) -> TorchPolicy:
             f"No policy file at {path}. Train first: python -m course_utils train --out DIR "
             "writes DIR/policy.pt."
         )
-    if not zipfile.is_zipfile(path):
+    data = path.read_bytes()
+    if not zipfile.is_zipfile(io.BytesIO(data)):
         raise ValueError(
             f"{path} is not a policy file (a policy is a torch.export zip archive; this file is "
             "damaged or something else). Export it again with the train command."
         )
+    _vetted_archive(path, data)
     extra_files = {"metadata.json": ""}
     try:
-        with path.open("rb") as file:
-            program = torch.export.load(file, extra_files=extra_files)
+        # torch reads the bytes just vetted (not the file again, which could have changed).
+        with _weights_only_loads():
+            program = torch.export.load(io.BytesIO(data), extra_files=extra_files)
         metadata = json.loads(extra_files["metadata.json"])
     except Exception as error:  # torch raises many types for a damaged archive.
-        raise ValueError(
-            f"{path} is not a readable policy file ({type(error).__name__}: {error}). "
-            "Export it again with course_utils.deployment.export_policy or the train command."
-        ) from error
+        raise _unreadable(path, f"{type(error).__name__}: {error}") from error
     if metadata.get("format") != POLICY_FORMAT:
         raise ValueError(
             f"{path} is a torch.export file but not a course policy (format "
