@@ -5,9 +5,11 @@
   ``DIR/agent.gif``; every ``DQNSettings`` field is an option (``--lr 3e-4``,
   ``--no-dueling``; see ``--help``). Ctrl-C or SIGTERM ends training after the current
   iteration and still writes everything. ``--address HOST:PORT`` (or ``RAY_ADDRESS``) trains
-  on that Ray cluster instead of a new local Ray.
+  on that Ray cluster instead of a new local Ray. A folder that already holds a run is
+  refused unless ``--overwrite`` (which removes that run's files first).
 - ``train --resume DIR``: continues that run from its checkpoint (env-step counter and replay
   buffer included) with its settings; its ``history.csv`` goes on.
+
 - ``tune --out DIR``: notebook 06's Ray Tune sweep, a grid over one setting (``--setting lr
   --values 5e-4 2.3e-3``) and seeds (``--seeds 0 1``) with the other settings as for
   ``train``; writes Tune's experiment to ``DIR/sweep/`` and the table to
@@ -18,6 +20,9 @@
 - ``lab`` and ``test``: what ``make lab`` and ``make test`` run, for a machine without
   ``make`` (Windows): JupyterLab on the current folder, and ruff plus pytest in fast mode.
   ``--dry-run`` prints the commands instead.
+
+Input that cannot work (bad settings, a folder that cannot be written, a damaged run folder or
+one of another course version) is refused with one line, before Ray starts.
 """
 
 from __future__ import annotations
@@ -25,7 +30,9 @@ from __future__ import annotations
 import argparse
 import functools
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -37,6 +44,19 @@ FINAL_EVAL_SEED = 0
 
 FINAL_EVAL_EPISODES = 20
 """Episodes of the final evaluation: CartPole-v1's "solved" is a mean over this many."""
+
+RUN_MARKERS = ("settings.json", "checkpoint")
+"""What makes a folder hold a run (``run.SETTINGS_FILE``, ``training.CHECKPOINT_DIR``):
+``train --out`` refuses such a folder without ``--overwrite``."""
+
+RUN_FILES = (
+    *RUN_MARKERS,
+    "history.csv",
+    "policy.pt",
+    "learning_curve.png",
+    "agent.gif",
+)
+"""The files ``train --out`` writes, which ``--overwrite`` removes first."""
 
 LAB_PORT = 8888
 """JupyterLab's port, as the Makefile's ``LAB_PORT``."""
@@ -87,6 +107,13 @@ def build_parser(*, train_settings: bool = True) -> argparse.ArgumentParser:
     where.add_argument("--out", type=Path, help="output folder of a new run")
     where.add_argument(
         "--resume", type=Path, metavar="DIR", help="continue the run in DIR (an earlier --out)"
+    )
+    train.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="with --out: replace the run already in that folder (its "
+        + ", ".join(RUN_FILES)
+        + " are removed first)",
     )
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     add_address_argument(train)
@@ -151,6 +178,42 @@ def build_parser(*, train_settings: bool = True) -> argparse.ArgumentParser:
     return parser
 
 
+def check_writable(folder: Path, option: str) -> None:
+    """Creates ``folder`` if needed and writes a file into it, before Ray starts; ValueError
+    naming the option and the reason if that fails (a read-only disk, ``/proc``, a file's
+    name)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".course-write-test-"):
+            pass
+    except OSError as error:
+        raise ValueError(
+            f"{option} {folder}: cannot write there ({error.strerror}: {error.filename}). "
+            "Fix: give a folder you can write to, e.g. --out runs/first."
+        ) from None
+
+
+def check_new_run_folder(out: Path, *, overwrite: bool) -> None:
+    """Refuses an ``--out`` folder that holds a run unless ``overwrite``; with it, removes that
+    run's files (:data:`RUN_FILES`, nothing else), so the new run's files are never mixed
+    with the old one's."""
+    found = [name for name in RUN_MARKERS if (out / name).exists()]
+    if not found:
+        return
+    if not overwrite:
+        raise ValueError(
+            f"--out {out} already holds a run ({', '.join(found)}): training would replace it. "
+            f"Fix: --resume {out} continues it, --overwrite replaces it, or give another --out "
+            "folder."
+        )
+    for name in RUN_FILES:
+        path = out / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
+
+
 def print_evaluation(evaluation: EvaluationResult) -> None:
     """Prints the one line both commands end with (tests compare train's and evaluate's)."""
     print(
@@ -179,17 +242,23 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
 
     if args.fast:
         os.environ[FAST_ENV_VAR] = "1"
+    # Every check that needs no Ray comes first: starting Ray takes seconds.
     if args.resume is not None:
         given = sorted(setting_values(training.DQNSettings, vars(args)))
-        if given or args.fast:
+        if given or args.fast or args.overwrite:
             parser.error(
                 f"--resume continues a run with the settings it started with "
-                f"({args.resume / SETTINGS_FILE}); drop {given or ['--fast']}."
+                f"({args.resume / SETTINGS_FILE}); drop "
+                f"{given or ['--overwrite' if args.overwrite else '--fast']}."
             )
         out: Path = args.resume
+        training.read_run(out)
+        check_writable(out, "--resume")
     else:
         settings = settings_from_args(training.DQNSettings, args, parser, training.FAST_DQN)
         out = args.out
+        check_new_run_folder(out, overwrite=args.overwrite)
+        check_writable(out, "--out")
     with ray_session(address=args.address):
         if args.resume is not None:
             result = training.resume(out, progress=not args.quiet)
@@ -275,7 +344,7 @@ def command_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
         parser.error(f"--seeds: give different seeds, got {args.seeds}")
     config = tuning.grid_config(settings, setting=setting, values=values, seeds=args.seeds)
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    check_writable(out, "--out")
     with ray_session(address=args.address):
         grid = tuning.run_sweep(
             config,

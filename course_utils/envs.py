@@ -223,7 +223,7 @@ class CartPoleWithDict(CartPoleEnv):
         """Creates the environment; ``kwargs`` override ``config`` (an ``EnvContext`` too).
 
         Raises:
-            TypeError: If ``config`` is not a mapping.
+            TypeError: If ``config`` is not a mapping, or ``sutton_barto_reward`` not a bool.
             ValueError: If a key is not one of :data:`ALLOWED_CONFIG_KEYS` or the render mode
                 is unknown.
         """
@@ -246,10 +246,16 @@ class CartPoleWithDict(CartPoleEnv):
                 f"Unknown render_mode {render_mode!r}. "
                 f"Use one of {self.metadata['render_modes']} or None."
             )
-        super().__init__(
-            sutton_barto_reward=bool(settings.get("sutton_barto_reward", False)),
-            render_mode=render_mode,
-        )
+        sutton_barto_reward = settings.get("sutton_barto_reward", False)
+        # bool("False") is True: a string from a config file would switch the rewards silently.
+        if not isinstance(sutton_barto_reward, bool | np.bool_):
+            raise TypeError(
+                f"env_config['sutton_barto_reward'] must be True or False (a bool), got "
+                f"{sutton_barto_reward!r} (type {type(sutton_barto_reward).__name__}). Fix: pass "
+                "{'sutton_barto_reward': False} (the default, +1 per step) or True (0 per step, "
+                "-1 on failure), without quotes."
+            )
+        super().__init__(sutton_barto_reward=bool(sutton_barto_reward), render_mode=render_mode)
         self.observation_space = dict_observation_space()
 
     def reset(

@@ -30,6 +30,7 @@ from course_utils.settings import (
     ConfigEntry,
     RunSettings,
     apply_config,
+    check_branch_widths,
     check_fraction,
     check_non_negative,
     check_positive,
@@ -132,6 +133,7 @@ class PPOSettings(RunSettings):
                 "the sampled batch. Fix: lower minibatch_size or raise steps_per_iteration."
             )
         check_non_negative(self, ["num_env_runners", "vf_loss_coeff", "entropy_coeff"])
+        check_branch_widths(self)
 
 
 FAST_PPO = {"steps_per_iteration": 500}

@@ -17,6 +17,7 @@ import dataclasses
 import inspect
 import itertools
 import math
+import numbers
 import os
 import textwrap
 from collections.abc import Callable, Collection, Mapping, Sequence
@@ -38,12 +39,21 @@ def fast_mode() -> bool:
 # --- The settings every run has ----------------------------------------------------------
 
 
+def _default(settings: Any, name: str) -> Any:
+    """The class default of the field ``name`` of ``settings``, to show as a valid value."""
+    (field,) = [field for field in dataclasses.fields(settings) if field.name == name]
+    return field.default
+
+
 def check_positive(settings: Any, names: Sequence[str]) -> None:
     """Raises ValueError naming the first of the fields ``names`` that is not > 0."""
     for name in names:
         value = getattr(settings, name)
         if not value > 0:
-            raise ValueError(f"{type(settings).__name__}.{name} must be > 0, got {value!r}.")
+            raise ValueError(
+                f"{type(settings).__name__}.{name} must be > 0, got {value!r}. Fix: give a "
+                f"value above 0, e.g. the course's {name}={_default(settings, name)!r}."
+            )
 
 
 def check_non_negative(settings: Any, names: Sequence[str]) -> None:
@@ -51,7 +61,10 @@ def check_non_negative(settings: Any, names: Sequence[str]) -> None:
     for name in names:
         value = getattr(settings, name)
         if value < 0:
-            raise ValueError(f"{type(settings).__name__}.{name} must be >= 0, got {value!r}.")
+            raise ValueError(
+                f"{type(settings).__name__}.{name} must be >= 0, got {value!r}. Fix: give 0 "
+                f"or more, e.g. the course's {name}={_default(settings, name)!r}."
+            )
 
 
 def check_fraction(settings: Any, names: Sequence[str]) -> None:
@@ -59,7 +72,150 @@ def check_fraction(settings: Any, names: Sequence[str]) -> None:
     for name in names:
         value = getattr(settings, name)
         if not 0 < value <= 1:
-            raise ValueError(f"{type(settings).__name__}.{name} must be in (0, 1], got {value!r}.")
+            raise ValueError(
+                f"{type(settings).__name__}.{name} must be in (0, 1], got {value!r}. Fix: give "
+                f"a value above 0 and at most 1, e.g. the course's "
+                f"{name}={_default(settings, name)!r}."
+            )
+
+
+def check_branch_widths(settings: Any) -> None:
+    """Raises ValueError if the dict encoder's ``branch_hiddens`` is empty.
+
+    The last width is each key's branch output; the encoder would fall back to its default
+    widths without a word (:func:`course_utils.models.dict_encoder_config`).
+    """
+    if not settings.branch_hiddens:
+        raise ValueError(
+            f"{type(settings).__name__}.branch_hiddens must hold at least one width (the last "
+            f"is each observation key's branch output), got (). Fix: give e.g. the course's "
+            f"branch_hiddens={_default(settings, 'branch_hiddens')!r}."
+        )
+
+
+WIDTHS = tuple[int, ...]
+"""The annotation of a settings field that holds layer widths (``trunk_hiddens``)."""
+
+
+def _is_int(value: Any) -> bool:
+    """Whether ``value`` is an int; a bool is not (``True`` would train with 1)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    """Whether ``value`` is an int or a float (NumPy's float64 is a float); a bool is not."""
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _parse_bool(text: str) -> bool:
+    """``"False"``, ``"no"``, ``"0"`` as False; ``"True"``, ``"yes"``, ``"1"`` as True."""
+    words = {"true": True, "yes": True, "1": True, "false": False, "no": False, "0": False}
+    if text.strip().lower() not in words:
+        raise ValueError(f"not a bool: {text!r}")
+    return words[text.strip().lower()]
+
+
+def _are_widths(value: Any) -> bool:
+    """Whether ``value`` is a tuple of whole numbers (their range: :func:`check_widths`)."""
+    return isinstance(value, tuple) and all(_is_int(width) for width in value)
+
+
+@dataclasses.dataclass(frozen=True)
+class TypeRule:
+    """What a settings field of one annotation holds (see :func:`check_types`)."""
+
+    expected: str
+    """The values allowed, as the error message says it."""
+    holds: Callable[[Any], bool]
+    """Whether a value is allowed."""
+    parse: Callable[[str], Any]
+    """How a string of such a value reads (``"0.001"`` as a float), to suggest it unquoted."""
+
+
+TYPE_RULES: dict[Any, TypeRule] = {
+    bool: TypeRule("True or False (a bool)", lambda value: isinstance(value, bool), _parse_bool),
+    int: TypeRule("a whole number (an int)", _is_int, int),
+    float: TypeRule("a number", _is_number, float),
+    float | None: TypeRule(
+        "a number or None", lambda value: value is None or _is_number(value), float
+    ),
+    str: TypeRule("a string", lambda value: isinstance(value, str), str),
+    WIDTHS: TypeRule("a tuple of layer widths (whole numbers)", _are_widths, ast.literal_eval),
+}
+"""The check of each annotation the course's settings use; a field of another type (a
+learner's own) is not checked."""
+
+
+def _suggestion(rule: TypeRule, value: Any, default: Any) -> tuple[Any, str]:
+    """A valid value to offer instead of ``value``, and how to say it: the string's own value
+    without quotes if it reads as one (``"0.001"``: 0.001), a whole float as an int (``3.0``:
+    3), else the course's default."""
+    if isinstance(value, str):
+        try:
+            parsed = rule.parse(value)
+        except (ValueError, SyntaxError):
+            parsed = None
+        if parsed is not None and rule.holds(parsed):
+            return parsed, "without quotes"
+    # NumPy's integers (np.int64) are numbers.Integral but not int: json.dumps refuses them.
+    whole = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    if rule is TYPE_RULES[int] and whole and float(value).is_integer():
+        return int(value), "as an int"
+    return default, "(the course's default) or another valid value"
+
+
+def check_types(settings: Any) -> None:
+    """Raises TypeError naming the first field whose value is not of its annotated type.
+
+    Python does not check a dataclass's annotations: ``lr="0.001"`` would reach RLlib (a bare
+    TypeError far from the cause), ``flatten="no"`` would count as True, ``seed=1.5`` would be
+    passed on as a seed. A bool is not an int here, an int is a float, and a list of widths is
+    taken as the tuple it stands for (``trunk_hiddens=[128, 128]``). The message names the
+    field, the value and a valid value.
+    """
+    cls = type(settings)
+    annotations = get_type_hints(cls)
+    for field in dataclasses.fields(cls):
+        rule = TYPE_RULES.get(annotations[field.name])
+        if rule is None:
+            continue
+        value = getattr(settings, field.name)
+        if rule is TYPE_RULES[WIDTHS] and isinstance(value, list):
+            value = tuple(value)
+            setattr(settings, field.name, value)
+        if rule.holds(value):
+            continue
+        suggestion, how = _suggestion(rule, value, field.default)
+        raise TypeError(
+            f"{cls.__name__}.{field.name} must be {rule.expected}, got {value!r} (type "
+            f"{type(value).__name__}). Fix: give {field.name}={suggestion!r} {how}."
+        )
+
+
+def check_widths(settings: Any) -> None:
+    """Raises ValueError naming the first layer-widths field with a width below 1."""
+    annotations = get_type_hints(type(settings))
+    for field in dataclasses.fields(settings):
+        value = getattr(settings, field.name)
+        if annotations[field.name] == WIDTHS and not all(width >= 1 for width in value):
+            raise ValueError(
+                f"{type(settings).__name__}.{field.name} must hold layer widths of at least 1 "
+                f"unit each, got {value!r}. Fix: give positive widths, e.g. the course's "
+                f"{field.name}={field.default!r} (an empty tuple: no such layers)."
+            )
+
+
+def check_finite(settings: Any) -> None:
+    """Raises ValueError naming the first number field that is infinite or NaN."""
+    annotations = get_type_hints(type(settings))
+    for field in dataclasses.fields(settings):
+        value = getattr(settings, field.name)
+        is_number = annotations[field.name] in (float, float | None) and value is not None
+        if is_number and not math.isfinite(value):
+            raise ValueError(
+                f"{type(settings).__name__}.{field.name} must be a finite number, got "
+                f"{value!r}. Fix: give a number, e.g. the course's {field.name}={field.default!r}."
+            )
 
 
 @dataclasses.dataclass
@@ -98,7 +254,8 @@ class RunSettings:
     """Save a checkpoint this often (and always at the end or on Ctrl-C), with ``out_dir``."""
 
     def __post_init__(self) -> None:
-        """Checks the settings and says which one is wrong and why."""
+        """Checks the settings' types, then their ranges, and says which one is wrong and why."""
+        check_types(self)
         check_positive(
             self,
             [
@@ -113,8 +270,11 @@ class RunSettings:
         if self.target_return is not None and not math.isfinite(self.target_return):
             raise ValueError(
                 f"{type(self).__name__}.target_return must be a finite return or None (the "
-                f"env's reward_threshold), got {self.target_return!r}."
+                f"env's reward_threshold), got {self.target_return!r}. Fix: give a number, "
+                "or None for the env's reward_threshold."
             )
+        check_finite(self)
+        check_widths(self)
 
     def target(self) -> float:
         """The greedy mean return that counts as solved: ``target_return``, else the env's

@@ -6,13 +6,17 @@ sweep and notebook 04's checker read it too), :func:`build_config` applies it wi
 :func:`build_module` builds its RLModule without Ray, :func:`build_algo` the seeded
 algorithm, and :func:`train` runs the course's loop (:func:`course_utils.run.train_loop`)
 on it. :func:`resume` and :func:`restore` continue a run and rebuild one from its
-checkpoint. The command line's ``train`` and ``tune`` give every setting an option.
+checkpoint, after :func:`read_run` has checked the run folder without Ray (the command line's
+``train --resume`` calls it before starting Ray). The command line's ``train`` and ``tune``
+give every setting an option.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import pickle
+import pickletools
 from pathlib import Path
 from typing import Any
 
@@ -30,14 +34,22 @@ from course_utils.models import (
     configure_model,
     module_of_config,
 )
-from course_utils.run import HISTORY_FILE, SETTINGS_FILE, TrainingResult, train_loop
+from course_utils.run import (
+    HISTORY_COLUMNS,
+    HISTORY_FILE,
+    SETTINGS_FILE,
+    TrainingResult,
+    train_loop,
+)
 from course_utils.settings import (
     ConfigEntry,
     RunSettings,
     apply_config,
+    check_branch_widths,
     check_fraction,
     check_non_negative,
     check_positive,
+    field_names,
     make_settings,
     setting_values,
 )
@@ -150,6 +162,7 @@ class DQNSettings(RunSettings):
                 "n_step",
                 "target_network_update_freq",
                 "epsilon_decay_steps",
+                "grad_clip",
             ],
         )
         check_fraction(self, ["gamma"])
@@ -158,7 +171,9 @@ class DQNSettings(RunSettings):
                 "DQNSettings needs 0 <= epsilon_end <= epsilon_start <= 1, got "
                 f"epsilon_start={self.epsilon_start!r}, epsilon_end={self.epsilon_end!r}."
             )
-        check_non_negative(self, ["num_env_runners"])
+        check_non_negative(self, ["num_env_runners", "learning_starts"])
+        if not self.flatten:
+            check_branch_widths(self)
 
 
 FAST_DQN = {"steps_per_iteration": 500, "learning_starts": 500}
@@ -311,36 +326,224 @@ def train(
     return train_loop(algo, settings, **loop_kwargs)
 
 
-def resume(out_dir: str | Path, **loop_kwargs: Any) -> TrainingResult:
-    """Continues the DQN run that :func:`train` keeps in ``out_dir`` (Ray must be running).
+RENAMED_SETTINGS = {"train_batch_size": "minibatch_size"}
+""":class:`DQNSettings` fields renamed since an earlier course version (old name -> new), so
+that a ``settings.json`` from before says what its field is called now."""
 
-    The algorithm comes back from ``out_dir/checkpoint`` (network, optimiser, env-step
-    counter and, with the course's replay, the replay buffer), the settings from
-    ``settings.json`` and the history from ``history.csv``, which goes on from there.
+CHECKPOINT_DIR = "checkpoint"
+"""The run's checkpoint folder in ``out_dir`` (:func:`course_utils.run.train_loop` writes it)."""
+
+
+@dataclasses.dataclass
+class SavedRun:
+    """A run folder :func:`train` wrote, read and checked without Ray by :func:`read_run`."""
+
+    settings: DQNSettings
+    """The run's settings, from ``settings.json``."""
+    history: pd.DataFrame
+    """The run's history so far, from ``history.csv``."""
+    checkpoint: Path
+    """Its checkpoint folder, complete and made on ``settings.env_id``."""
+
+
+def read_settings(path: Path) -> DQNSettings:
+    """The :class:`DQNSettings` a run's ``settings.json`` holds.
+
+    Raises:
+        ValueError: If the file is not JSON (naming the line and column), holds fields
+            :class:`DQNSettings` does not have or lacks some it has (a run of another course
+            version), or a value :class:`DQNSettings` refuses.
+    """
+    start_anew = "Start a new run with --out (train --out DIR --overwrite replaces this one)."
+    try:
+        saved = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(
+            f"{path} is not valid JSON: {error.msg} at line {error.lineno}, column {error.colno}. "
+            "Fix: correct the file there (it holds the run's DQNSettings fields as train wrote "
+            f'them, e.g. "lr": 0.0023), or: {start_anew}'
+        ) from None
+    except UnicodeDecodeError as error:
+        raise ValueError(
+            f"{path} is not a text file ({error.reason} at byte {error.start}): it is not the "
+            f"settings.json train writes. {start_anew}"
+        ) from None
+    if not isinstance(saved, dict):
+        raise ValueError(
+            f"{path} holds a JSON {type(saved).__name__}, not the object of DQNSettings fields "
+            f'train writes (e.g. {{"lr": 0.0023, ...}}). {start_anew}'
+        )
+    fields = field_names(DQNSettings)
+    unknown = sorted(set(saved) - set(fields))
+    missing = sorted(set(fields) - set(saved))
+    if unknown or missing:
+        problems = []
+        if unknown:
+            renames = [
+                f"{old} is now {RENAMED_SETTINGS[old]}"
+                for old in unknown
+                if old in RENAMED_SETTINGS
+            ]
+            renamed = f" ({'; '.join(renames)})" if renames else ""
+            problems.append(f"has settings {unknown} that DQNSettings does not have{renamed}")
+        if missing:
+            problems.append(f"lacks settings {missing} that DQNSettings has")
+        raise ValueError(
+            f"{path} {' and '.join(problems)}: the run was made by another version of the "
+            f"course. {start_anew}"
+        )
+    try:
+        return DQNSettings(**setting_values(DQNSettings, saved))
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{path}: {error} Correct it in the file, or: {start_anew}") from None
+
+
+def read_history(path: Path) -> pd.DataFrame:
+    """A run's ``history.csv``: the loop's columns, one row per iteration 1, 2, ...
+
+    Raises:
+        ValueError: If the file is empty, not a CSV table, or not the loop's history.
+    """
+    fix = (
+        "The history cannot be rebuilt from the checkpoint: put back a copy of history.csv, "
+        "or start a new run with --out (train --out DIR --overwrite replaces this one)."
+    )
+    try:
+        history = pd.read_csv(path)
+    except pd.errors.EmptyDataError:
+        raise ValueError(f"{path} is empty, expected the run's history. {fix}") from None
+    except (pd.errors.ParserError, UnicodeDecodeError) as error:
+        reason = " ".join(str(error).split())
+        raise ValueError(f"{path} is not a CSV table ({reason}). {fix}") from None
+    if list(history.columns) != HISTORY_COLUMNS:
+        raise ValueError(
+            f"{path} has the columns {list(history.columns)}, expected the run's history "
+            f"columns {HISTORY_COLUMNS}. {fix}"
+        )
+    numeric = all(pd.api.types.is_numeric_dtype(history[column]) for column in HISTORY_COLUMNS)
+    counted = history[["iteration", "env_steps", "time_s"]]
+    if (
+        not numeric
+        or counted.isna().any(axis=None)
+        or list(history["iteration"]) != list(range(1, len(history) + 1))
+        or not history["env_steps"].is_monotonic_increasing
+    ):
+        raise ValueError(
+            f"{path} is damaged: expected numbers in every column, the iterations 1, 2, ... "
+            f"in order, one row each, and env steps that only grow. {fix}"
+        )
+    return history
+
+
+def damaged_checkpoint_file(checkpoint: Path) -> tuple[Path, str] | None:
+    """The first file of an RLlib checkpoint folder that is cut short, and why; None if all
+    are complete.
+
+    Every ``.pkl`` must reach its pickle's end (``pickletools`` walks the opcodes without
+    running any) and every ``.json`` must parse: a save interrupted by a full disk or a kill
+    leaves a file cut short, which RLlib would only find halfway through a restore.
+    """
+    for path in sorted(checkpoint.rglob("*")):
+        if path.suffix == ".pkl":
+            try:
+                for _ in pickletools.genops(path.read_bytes()):
+                    pass
+            except ValueError as error:  # "pickle exhausted before seeing STOP"
+                return path, str(error)
+        elif path.suffix == ".json":
+            try:
+                json.loads(path.read_text())
+            except ValueError as error:
+                return path, str(error)
+    return None
+
+
+def checkpoint_env_id(checkpoint: Path) -> Any:
+    """The env the checkpoint's algorithm was built on: its config's ``env``, which RLlib keeps
+    (as the config's state, a dict) in the checkpoint's ``class_and_ctor_args.pkl``."""
+    with (checkpoint / "class_and_ctor_args.pkl").open("rb") as file:
+        class_and_args = pickle.load(file)
+    (config,), _ = class_and_args["ctor_args_and_kwargs"]
+    return config["env"]
+
+
+def check_checkpoint(checkpoint: Path) -> None:
+    """Checks, without Ray, that ``checkpoint`` is a complete RLlib checkpoint folder.
+
+    Raises:
+        FileNotFoundError: If it holds no RLlib checkpoint.
+        ValueError: If one of its files is cut short (naming it).
+    """
+    if not (checkpoint / "rllib_checkpoint.json").is_file():
+        raise FileNotFoundError(
+            f"No RLlib checkpoint in {checkpoint}. Pass the 'checkpoint' folder that train() "
+            "wrote, e.g. runs/latest/checkpoint."
+        )
+    damaged = damaged_checkpoint_file(checkpoint)
+    if damaged is not None:
+        path, reason = damaged
+        raise ValueError(
+            f"The checkpoint in {checkpoint} is damaged: {path.relative_to(checkpoint)} is cut "
+            f"short ({reason}), as a save stopped by a full disk or a kill leaves it. Fix: put "
+            "back a copy of the previous checkpoint folder, or train again (train --out DIR "
+            "--overwrite)."
+        )
+
+
+def read_run(out_dir: str | Path) -> SavedRun:
+    """Reads and checks the run folder :func:`train` wrote, without Ray (what
+    :func:`resume` continues; the command line checks it before starting Ray).
 
     Raises:
         FileNotFoundError: If the folder lacks the settings, history or checkpoint.
-        ValueError: If ``settings.json`` holds fields :class:`DQNSettings` does not have
-            (a run of an older course version).
+        ValueError: If one of them is damaged or of another course version, or the
+            checkpoint was trained on another env than ``settings.json`` names.
     """
     out = Path(out_dir)
+    if not out.is_dir():
+        raise FileNotFoundError(
+            f"{out} is not a folder: pass the --out folder of the run to continue."
+        )
     missing = [name for name in (SETTINGS_FILE, HISTORY_FILE) if not (out / name).is_file()]
     if missing:
         raise FileNotFoundError(
             f"{out} has no {' or '.join(missing)}: it is not a folder that train() wrote "
             "checkpoints into. Pass the --out folder of the run to continue."
         )
-    saved = json.loads((out / SETTINGS_FILE).read_text())
-    values = setting_values(DQNSettings, saved)
-    unknown = sorted(set(saved) - set(values))
-    if unknown:
+    settings = read_settings(out / SETTINGS_FILE)
+    history = read_history(out / HISTORY_FILE)
+    checkpoint = out / CHECKPOINT_DIR
+    check_checkpoint(checkpoint)
+    trained_on = checkpoint_env_id(checkpoint)
+    if trained_on != settings.env_id:
         raise ValueError(
-            f"{out / SETTINGS_FILE} has settings {unknown} that DQNSettings does not have: "
-            "the run was made by another version of the course. Start a new run with --out."
+            f"{out / SETTINGS_FILE} names env_id {settings.env_id!r}, but the checkpoint in "
+            f"{checkpoint} was trained on {trained_on!r}: the two are from different runs. "
+            f'Fix: set "env_id": {trained_on!r} in {SETTINGS_FILE} if the checkpoint is '
+            "this run's, or start a new run with --out."
         )
-    algo = restore(out / "checkpoint")
-    history = pd.read_csv(out / HISTORY_FILE)
-    return train(DQNSettings(**values), algo=algo, out_dir=out, history=history, **loop_kwargs)
+    return SavedRun(settings=settings, history=history, checkpoint=checkpoint)
+
+
+def resume(out_dir: str | Path, **loop_kwargs: Any) -> TrainingResult:
+    """Continues the DQN run that :func:`train` keeps in ``out_dir`` (Ray must be running).
+
+    The algorithm comes back from ``out_dir/checkpoint`` (network, optimiser, env-step
+    counter and, with the course's replay, the replay buffer), the settings from
+    ``settings.json`` and the history from ``history.csv``, which goes on from there; all
+    three are checked first (:func:`read_run`), so a damaged folder is named before RLlib
+    restores anything.
+
+    Raises:
+        FileNotFoundError: If the folder lacks the settings, history or checkpoint.
+        ValueError: If one of them is damaged, of another course version (fields
+            :class:`DQNSettings` does not have), or of another env than the settings'.
+    """
+    saved = read_run(out_dir)
+    algo = restore(saved.checkpoint)
+    return train(
+        saved.settings, algo=algo, out_dir=Path(out_dir), history=saved.history, **loop_kwargs
+    )
 
 
 def restore(checkpoint: str | Path) -> Algorithm:
@@ -348,12 +551,9 @@ def restore(checkpoint: str | Path) -> Algorithm:
 
     Raises:
         FileNotFoundError: If the folder does not exist or holds no RLlib checkpoint.
+        ValueError: If a file of the checkpoint is cut short (:func:`check_checkpoint`).
     """
     path = Path(checkpoint)
-    if not (path / "rllib_checkpoint.json").is_file():
-        raise FileNotFoundError(
-            f"No RLlib checkpoint in {path}. Pass the 'checkpoint' folder that train() "
-            "wrote, e.g. runs/latest/checkpoint."
-        )
+    check_checkpoint(path)
     register_with_rllib()
     return Algorithm.from_checkpoint(str(path.resolve()))

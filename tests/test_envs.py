@@ -372,6 +372,19 @@ def test_unknown_env_config_key_raises_value_error(variant: EnvUnderTest) -> Non
         variant.module.make_env({"gravity": 1.0})  # what an RLlib env runner calls
 
 
+@pytest.mark.parametrize("value", ["False", "true", 0, None])
+def test_sutton_barto_reward_that_is_not_a_bool_raises_type_error(
+    variant: EnvUnderTest, value: object
+) -> None:
+    """``sutton_barto_reward="False"`` (from a config file) is refused, not taken as True."""
+    expected = r"sutton_barto_reward'\] must be True or False \(a bool\), got "
+    with pytest.raises(TypeError, match=expected + re.escape(repr(value))):
+        variant.env_class({"sutton_barto_reward": value})
+    environment = variant.env_class(sutton_barto_reward=np.bool_(True))  # NumPy's bool is one
+    environment.reset(seed=0)
+    assert environment.step(0)[1] == 0.0
+
+
 @pytest.mark.parametrize("config", [["render_mode", "rgb_array"], "rgb_array", 1])
 def test_non_dict_env_config_raises_type_error(variant: EnvUnderTest, config: object) -> None:
     """A config that is not a mapping raises TypeError naming its type and showing a dict."""

@@ -9,6 +9,7 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from course_utils.envs import ENV_ID, REWARD_THRESHOLD
@@ -63,6 +64,47 @@ TOY_FAST = {"width": 2}
 def test_run_settings_name_the_wrong_field(field, value, pattern):
     with pytest.raises(ValueError, match=pattern):
         RunSettings(**{field: value})
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("width", True, "ToySettings.width must be a whole number (an int), got True (type bool)"),
+        ("width", np.int64(3), "got np.int64(3) (type int64). Fix: give width=3 as an int."),
+        ("width", "8", "Fix: give width=8 without quotes."),
+        (
+            "lr",
+            None,
+            "ToySettings.lr must be a number, got None (type NoneType). Fix: give "
+            "lr=0.001 (the course's default) or another valid value.",
+        ),
+        ("target_return", "400", "target_return must be a number or None, got '400'"),
+        ("env_id", 7, "ToySettings.env_id must be a string, got 7 (type int)"),
+        ("hiddens", (4, 2.0), "ToySettings.hiddens must be a tuple of layer widths"),
+        ("hiddens", "(4, 4)", "Fix: give hiddens=(4, 4) without quotes."),
+    ],
+)
+def test_any_settings_class_checks_the_type_of_each_field(field, value, message):
+    """The annotation is the rule, for the shared fields and a subclass's own alike: a bool is
+    not an int, NumPy's int64 is not an int (json.dumps refuses it), a string is not its value."""
+    with pytest.raises(TypeError) as error:
+        ToySettings(**{field: value})
+    assert message in str(error.value)
+
+
+def test_numbers_that_are_not_the_annotated_type_but_stand_for_it_are_taken():
+    """An int where a float is expected, NumPy's float64 (a float) and a list of widths."""
+    settings = ToySettings(lr=1, target_return=np.float64(30.0), hiddens=[2, 2])
+    assert (settings.lr, settings.target_return, settings.hiddens) == (1, 30.0, (2, 2))
+
+
+def test_a_field_of_a_type_the_course_does_not_use_is_not_checked():
+    @dataclasses.dataclass
+    class Scheduled(RunSettings):
+        schedule: dict[str, float] = dataclasses.field(default_factory=dict)
+        """A learner's own field."""
+
+    assert Scheduled(schedule={"lr": 0.1}).schedule == {"lr": 0.1}
 
 
 def test_a_subclass_checks_the_shared_fields_under_its_own_name():

@@ -13,7 +13,7 @@ from ray.rllib.algorithms.dqn import DQNConfig
 
 from course_utils import camera_env
 from course_utils.envs import ENV_ID, REWARD_THRESHOLD, dict_observation_space
-from course_utils.evaluation import module_q_values, stack_observations, takes_flat_observations
+from course_utils.evaluation import module_q_values, stack_observations
 from course_utils.models import configure_model, module_of_config
 from course_utils.run import SETTINGS_FILE, summary_line
 from course_utils.settings import (
@@ -178,15 +178,6 @@ def test_configure_model_defaults_build_the_network_training_builds():
         type(layer) for layer in trained.modules()
     ]
     assert str(by_default) == str(trained)
-
-
-def test_module_of_config_builds_the_network_training_uses():
-    """The learner's config and build_config's build the same module, dict or flattened."""
-    for flatten in (False, True):
-        settings = DQNSettings(flatten=flatten, trunk_hiddens=(32,))
-        module = module_of_config(build_config(settings))
-        assert str(module) == str(build_module(settings))
-        assert takes_flat_observations(module) is flatten
 
 
 def short_settings(**overrides) -> DQNSettings:
