@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
+import tempfile
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import ray
 
@@ -60,6 +63,71 @@ def quiet_rllib_notices() -> None:
     )
 
 
+LOOPBACK_VARIABLE = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+"""Ray 2.61's switch for multi-node clusters (``ray._private.ray_constants``): on by default on
+Linux, off on macOS and Windows. Off ("0"), Ray gives a new local node the address 127.0.0.1,
+and every server of the node then listens on the loopback interface only."""
+
+
+@contextmanager
+def loopback_only() -> Iterator[None]:
+    """Makes a local Ray started in the block listen on 127.0.0.1 only, not on every interface.
+
+    Every process of a Ray node gets the node's IP address (``--node-ip-address``), and each
+    server binds to that address's loopback interface if it is 127.0.0.1, to all interfaces
+    otherwise: the GCS, the raylet and its object manager, every worker's and the driver's gRPC
+    server, the dashboard agent, the runtime-env agent and the metrics exporter. On Linux Ray
+    picks the address the machine reaches the network with (``services.get_node_ip_address``),
+    even for ``ray.init(_node_ip_address="127.0.0.1")``, unless multi-node clusters are off
+    (:data:`LOOPBACK_VARIABLE`). Ray reads that variable once, when it is imported, so the
+    block sets both the variable (for the processes Ray starts) and the flag Ray read from it,
+    and restores both afterwards. A Ray started this way cannot take other machines as nodes,
+    which a local session never does.
+    """
+    from ray._private import ray_constants
+
+    previous_flag = ray_constants.ENABLE_RAY_CLUSTER
+    previous_value = os.environ.get(LOOPBACK_VARIABLE)
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    os.environ[LOOPBACK_VARIABLE] = "0"
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = previous_flag
+        if previous_value is None:
+            os.environ.pop(LOOPBACK_VARIABLE, None)
+        else:
+            os.environ[LOOPBACK_VARIABLE] = previous_value
+
+
+@contextmanager
+def algorithm_logdirs_removed() -> Iterator[Path]:
+    """Gives every Algorithm built in the block its log folder in a temporary folder, removed
+    afterwards, instead of an empty ``~/ray_results/<timestamp>`` left behind for good.
+
+    Ray 2.61's ``Trainable._setup_logdir`` (ray/tune/trainable/trainable.py), which every
+    ``config.build_algo()`` and ``Algorithm.from_checkpoint`` outside Tune runs, creates
+    ``~/ray_results`` world-writable (mode 0777) and an empty folder named by the time in it.
+    RLlib's new API stack writes nothing there (Tune trials get a folder of their run
+    instead). Ray takes the folder from the constant ``DEFAULT_STORAGE_PATH``, fixed when it is
+    imported, with no setting to change it: the block points that constant at a temporary
+    folder and restores it afterwards.
+
+    Yields:
+        The temporary folder; the log folders go into its ``ray_results``.
+    """
+    from ray.tune.trainable import trainable
+
+    scratch = Path(tempfile.mkdtemp(prefix="course_algorithm_logs_"))
+    previous = trainable.DEFAULT_STORAGE_PATH
+    trainable.DEFAULT_STORAGE_PATH = str(scratch / "ray_results")
+    try:
+        yield scratch
+    finally:
+        trainable.DEFAULT_STORAGE_PATH = previous
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
 @contextmanager
 def ray_session(
     num_cpus: int = DEFAULT_NUM_CPUS,
@@ -81,6 +149,10 @@ def ray_session(
     ``ray://`` addresses need the Ray Client (``ray[client]``), which the course does not
     install.
 
+    A new local Ray listens on 127.0.0.1 only (:func:`loopback_only`), so that no other machine
+    on the network can reach it. The algorithms built in the block leave nothing in
+    ``~/ray_results`` (:func:`algorithm_logdirs_removed`).
+
     Raises:
         ValueError: If ``num_cpus`` is below 1.
         RuntimeError: If Ray is already running in this process.
@@ -101,19 +173,22 @@ def ray_session(
     address = address or os.environ.get("RAY_ADDRESS") or None
     if address == "local":  # Ray's own word for "start a new local instance".
         address = None
-    if address:
-        ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
-    else:
-        ray.init(
-            # "local", not None: None would join a cluster that `ray start` left running.
-            address="local",
-            num_cpus=num_cpus,
-            object_store_memory=object_store_memory,
-            include_dashboard=False,
-            logging_level=logging.WARNING,
-            log_to_driver=False,
-        )
-    try:
-        yield ray.cluster_resources()
-    finally:
-        ray.shutdown()
+    with algorithm_logdirs_removed():
+        if address:
+            ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
+        else:
+            with loopback_only():
+                ray.init(
+                    # "local", not None: None would join a cluster that `ray start` left
+                    # running, or fail if that cluster has died since.
+                    address="local",
+                    num_cpus=num_cpus,
+                    object_store_memory=object_store_memory,
+                    include_dashboard=False,
+                    logging_level=logging.WARNING,
+                    log_to_driver=False,
+                )
+        try:
+            yield ray.cluster_resources()
+        finally:
+            ray.shutdown()

@@ -159,6 +159,22 @@ PRIVATE_NAMES: tuple[PrivateName, ...] = (
         "tests/test_models.py",
         "A test checks that a DQN config gets no vf_share_layers key.",
     ),
+    PrivateName(
+        "ENABLE_RAY_CLUSTER",
+        "ray._private.ray_constants (module constant)",
+        "ray/_private/ray_constants.py:674",
+        "course_utils/ray_session.py",
+        "Off while a local session starts, so that Ray gives the node 127.0.0.1 and every "
+        "server of it listens on loopback only (read once, at import, from an env variable).",
+    ),
+    PrivateName(
+        "DEFAULT_STORAGE_PATH",
+        "ray.tune.trainable.trainable (imported constant)",
+        "ray/tune/trainable/trainable.py:706",
+        "course_utils/ray_session.py",
+        "Pointed at a temporary folder in a session, so that an Algorithm built outside Tune "
+        "leaves no empty ~/ray_results/<timestamp> folder behind.",
+    ),
 )
 """Every private RLlib or Ray name the course uses, read in RLlib :data:`READ_IN`."""
 

@@ -154,8 +154,11 @@ def test_wrong_cpu_counts_say_what_is_wrong(capsys, monkeypatch, answer, message
     assert not ray.is_initialized()
 
 
-def test_ray_left_running_is_caught_and_shut_down(capsys):
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+def test_ray_left_running_is_caught_and_shut_down(capsys, monkeypatch, stale_ray_tmpdir):
+    # Where a killed `ray start` left its address file (conftest.py): Rays started here must
+    # be new ones all the same.
+    monkeypatch.setenv("RAY_TMPDIR", str(stale_ray_tmpdir))
+    ray.init(address="local", num_cpus=1, include_dashboard=False, log_to_driver=False)
     try:
         assert check_ray_cpus(1.0, exercise="Exercise 0.2") == 1.0
     finally:
@@ -166,6 +169,7 @@ def test_ray_left_running_is_caught_and_shut_down(capsys):
     assert not ray.is_initialized()
 
 
-def test_none_falls_back_to_a_real_one_core_session(capsys):
+def test_none_falls_back_to_a_real_one_core_session(capsys, monkeypatch, stale_ray_tmpdir):
+    monkeypatch.setenv("RAY_TMPDIR", str(stale_ray_tmpdir))
     assert check_ray_cpus(None, exercise="Exercise 0.2") == 1.0
     assert "Exercise 0.2: not done yet" in capsys.readouterr().out

@@ -1,12 +1,15 @@
 """The Ray session helper: a small local Ray, or a cluster's, always shut down after the block.
 
-Each Ray start costs seconds, so the tests start as few as they can: three local sessions and
-one external cluster that three tests share.
+Each Ray start costs seconds, so the tests start as few as they can: four local sessions, one
+external cluster that three tests share, and one session in a child process with a HOME of its
+own. The external cluster starts where a killed ``ray start`` left its address file behind, as
+on a learner's machine after a crash (``stale_ray_tmpdir`` in conftest.py).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import logging
 import os
 import shutil
@@ -183,6 +186,102 @@ def test_num_cpus_below_one_raises_value_error(num_cpus: int, init_calls: InitCa
     assert not ray.is_initialized()
 
 
+def _is_loopback(ip: str) -> bool:
+    """127.0.0.1, ::1, or 127.0.0.1 as an IPv6 socket shows it (``::ffff:127.0.0.1``)."""
+    address = ipaddress.ip_address(ip)
+    mapped = getattr(address, "ipv4_mapped", None)
+    return address.is_loopback or (mapped is not None and mapped.is_loopback)
+
+
+def _listening(processes: set[psutil.Process]) -> set[tuple[str, str, int]]:
+    """``(process name, ip, port)`` of each TCP socket one of ``processes`` listens on."""
+    sockets = set()
+    for process in processes:
+        with contextlib.suppress(psutil.NoSuchProcess, psutil.AccessDenied):
+            name = process.name()
+            for connection in process.net_connections(kind="inet"):
+                if connection.status == psutil.CONN_LISTEN:
+                    sockets.add((name, connection.laddr.ip, connection.laddr.port))
+    return sockets
+
+
+def test_local_session_listens_on_loopback_only() -> None:
+    """Every TCP socket of a local session (GCS, raylet and object manager, the agents, the
+    workers, this driver's own gRPC server) listens on 127.0.0.1: no other machine on the
+    network can reach it. Ray 2.61 listens on all interfaces by default."""
+    driver = psutil.Process()
+    before, driver_before = _descendants(), _listening({driver})
+    with ray_session(num_cpus=1):
+        worker_pid = ray.get(ray.remote(lambda: os.getpid()).remote())
+        assert worker_pid != driver.pid, "a worker should have run the task"
+        started = _descendants() - before
+        sockets = _listening(started) | (_listening({driver}) - driver_before)
+        node_ip = ray.get_runtime_context().gcs_address.rsplit(":", 1)[0]
+    names = {name for name, _, _ in sockets}
+    assert names >= RAY_CORE_PROCESSES, f"expected raylet and gcs_server among {names}"
+    assert any(name.startswith("ray::") for name in names), f"no worker listens: {names}"
+    exposed = sorted(f"{name} {ip}:{port}" for name, ip, port in sockets if not _is_loopback(ip))
+    assert not exposed, f"listening beyond loopback: {exposed}"
+    assert _is_loopback(node_ip), f"the GCS address should be a loopback one, got {node_ip}"
+
+
+def test_loopback_only_restores_rays_cluster_switch(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The switch that makes Ray use 127.0.0.1 is set only inside the block, then restored."""
+    from ray._private import ray_constants
+
+    from course_utils.ray_session import LOOPBACK_VARIABLE, loopback_only
+
+    monkeypatch.setenv(LOOPBACK_VARIABLE, "1")
+    before = ray_constants.ENABLE_RAY_CLUSTER
+    with loopback_only():
+        assert ray_constants.ENABLE_RAY_CLUSTER is False
+        assert os.environ[LOOPBACK_VARIABLE] == "0"
+    assert ray_constants.ENABLE_RAY_CLUSTER is before
+    assert os.environ[LOOPBACK_VARIABLE] == "1"
+    monkeypatch.delenv(LOOPBACK_VARIABLE)
+    with loopback_only():
+        pass
+    assert LOOPBACK_VARIABLE not in os.environ
+
+
+_BUILD_SCRIPT = textwrap.dedent(
+    """
+    from pathlib import Path
+    from course_utils.ray_session import ray_session
+    from course_utils.training import build_algo, default_settings
+
+    with ray_session(num_cpus=1):
+        algo = build_algo(default_settings())
+        logdir = Path(algo.logdir)
+        print(logdir, logdir.is_dir())
+        algo.stop()
+    print(logdir.exists())
+    """
+)
+
+
+def test_building_an_algorithm_leaves_nothing_in_ray_results(tmp_path: Path) -> None:
+    """An algorithm built and stopped in a session leaves no ``~/ray_results`` folder (Ray 2.61
+    makes ``~/ray_results/<timestamp>/`` for every algorithm it builds, and leaves it)."""
+    home = tmp_path / "home"
+    home.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    built = subprocess.run(
+        [sys.executable, "-c", _BUILD_SCRIPT],
+        capture_output=True,
+        text=True,
+        env={**env, "HOME": str(home), "COURSE_FAST": "1"},
+        timeout=300,
+    )
+    assert built.returncode == 0, built.stderr[-3000:]
+    during, after = built.stdout.strip().splitlines()[-2:]
+    logdir, existed = during.rsplit(" ", 1)
+    assert existed == "True", f"the algorithm had no log folder: {built.stdout}"
+    assert not Path(logdir).is_relative_to(home), f"{logdir} is below HOME"
+    assert after == "False", f"{logdir} was left behind"
+    assert not (home / "ray_results").exists(), sorted(home.rglob("*"))
+
+
 @dataclass
 class ExternalCluster:
     """A Ray cluster that another process started, as a learner's cluster would be."""
@@ -198,6 +297,7 @@ _CLUSTER_SCRIPT = textwrap.dedent(
     import ray
 
     context = ray.init(
+        address="local",  # a new Ray, whatever ray_current_cluster says
         num_cpus=1,
         object_store_memory={EXTERNAL_OBJECT_STORE_BYTES},
         include_dashboard=False,
@@ -213,11 +313,18 @@ _CLUSTER_SCRIPT = textwrap.dedent(
 
 
 @pytest.fixture(scope="module")
-def external_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ExternalCluster]:
-    """A 1-CPU Ray started by a child Python process; stopped by closing its stdin."""
+def external_cluster(
+    tmp_path_factory: pytest.TempPathFactory, stale_ray_tmpdir: Path
+) -> Iterator[ExternalCluster]:
+    """A 1-CPU Ray started by a child Python process; stopped by closing its stdin.
+
+    The child's Ray temp folder holds the address file of a dead cluster, as a killed
+    ``ray start`` head leaves it.
+    """
     folder = tmp_path_factory.mktemp("external_ray")
     address_file, log_path = folder / "address", folder / "cluster.log"
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    env["RAY_TMPDIR"] = str(stale_ray_tmpdir)
     with log_path.open("wb") as log:
         owner = subprocess.Popen(
             [sys.executable, "-c", _CLUSTER_SCRIPT, str(address_file)],
@@ -257,6 +364,18 @@ def _assert_cluster_alive(cluster: ExternalCluster) -> None:
     assert cluster.owner.poll() is None, "leaving the session stopped the cluster's owner"
     raylets = [p for p in cluster.processes if _name(p) == "raylet"]
     assert raylets and all(map(_is_alive, raylets)), "leaving the session stopped the raylet"
+
+
+def test_a_dead_clusters_address_file_breaks_a_plain_ray_init(
+    monkeypatch: pytest.MonkeyPatch, stale_ray_tmpdir: Path
+) -> None:
+    """The planted temp folder is a machine where a ``ray start`` head was killed: a plain
+    ``ray.init(num_cpus=...)`` there refuses to start, as the tests' and checkers' own Rays
+    did before they passed ``address="local"``."""
+    monkeypatch.setenv("RAY_TMPDIR", str(stale_ray_tmpdir))
+    with pytest.raises(ValueError, match="When connecting to an existing cluster, num_cpus"):
+        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    assert not ray.is_initialized()
 
 
 def test_ray_address_env_joins_that_cluster(
