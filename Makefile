@@ -90,8 +90,9 @@ format: $(INSTALLED)
 	$(BIN)/ruff format .
 
 ## Train with the course defaults into runs/latest (checkpoint, policy.pt, curve, GIF).
+## A second run refuses to replace the first: `make train TRAIN_ARGS=--overwrite`.
 train: $(INSTALLED)
-	$(BIN)/python -m course_utils train --out runs/latest
+	$(BIN)/python -m course_utils train --out runs/latest $(TRAIN_ARGS)
 
 ## Check this machine for the course: versions, Ray, a forward pass, rendering.
 doctor: $(INSTALLED)
