@@ -671,17 +671,23 @@ def _guard_node_is_safe(node: ast.AST) -> bool:
     return isinstance(node, _GUARD_NODES)
 
 
+def _parses_to_safe_nodes(text: str, node_is_safe: Callable[[ast.AST], bool]) -> bool:
+    """Whether ``text`` parses as one Python expression made only of nodes ``node_is_safe``
+    accepts (parsed with ``ast``, never run)."""
+    try:
+        parsed = ast.parse(text, mode="eval")
+    except SyntaxError:
+        return False
+    return all(map(node_is_safe, ast.walk(parsed)))
+
+
 def _vet_sympy(text: str) -> str | None:
     """Why a symbolic size (given to ``sympy.sympify``, which evaluates it) is unsafe, or None.
 
     A genuine one reads ``Symbol('s22', positive=True, integer=True)``.
     """
     unsafe = f"has the symbolic size {text[:80]!r}, which sympy would run as Python"
-    try:
-        parsed = ast.parse(text, mode="eval")
-    except SyntaxError:
-        return unsafe
-    return None if all(map(_sympy_node_is_safe, ast.walk(parsed))) else unsafe
+    return None if _parses_to_safe_nodes(text, _sympy_node_is_safe) else unsafe
 
 
 def _vet_guard(text: str) -> str | None:
@@ -693,11 +699,7 @@ def _vet_guard(text: str) -> str | None:
     unsafe = f"has the guard {text[:80]!r}, which is Python torch would run"
     if any(char in text for char in '#\\"') or not text.isprintable():
         return unsafe
-    try:
-        parsed = ast.parse(text, mode="eval")
-    except SyntaxError:
-        return unsafe
-    return None if all(map(_guard_node_is_safe, ast.walk(parsed))) else unsafe
+    return None if _parses_to_safe_nodes(text, _guard_node_is_safe) else unsafe
 
 
 def _vet_treespec(text: str) -> str | None:

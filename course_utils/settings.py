@@ -45,38 +45,38 @@ def _default(settings: Any, name: str) -> Any:
     return field.default
 
 
-def check_positive(settings: Any, names: Sequence[str]) -> None:
-    """Raises ValueError naming the first of the fields ``names`` that is not > 0."""
+def _check_each(
+    settings: Any, names: Sequence[str], holds: Callable[[Any], bool], rule: str, fix: str
+) -> None:
+    """Raises ValueError naming the first of the fields ``names`` whose value breaks ``rule``."""
     for name in names:
         value = getattr(settings, name)
-        if not value > 0:
+        if not holds(value):
             raise ValueError(
-                f"{type(settings).__name__}.{name} must be > 0, got {value!r}. Fix: give a "
-                f"value above 0, e.g. the course's {name}={_default(settings, name)!r}."
+                f"{type(settings).__name__}.{name} must be {rule}, got {value!r}. Fix: give "
+                f"{fix}, e.g. the course's {name}={_default(settings, name)!r}."
             )
+
+
+def check_positive(settings: Any, names: Sequence[str]) -> None:
+    """Raises ValueError naming the first of the fields ``names`` that is not > 0."""
+    _check_each(settings, names, lambda value: value > 0, "> 0", "a value above 0")
 
 
 def check_non_negative(settings: Any, names: Sequence[str]) -> None:
     """Raises ValueError naming the first of the fields ``names`` that is below 0."""
-    for name in names:
-        value = getattr(settings, name)
-        if value < 0:
-            raise ValueError(
-                f"{type(settings).__name__}.{name} must be >= 0, got {value!r}. Fix: give 0 "
-                f"or more, e.g. the course's {name}={_default(settings, name)!r}."
-            )
+    _check_each(settings, names, lambda value: value >= 0, ">= 0", "0 or more")
 
 
 def check_fraction(settings: Any, names: Sequence[str]) -> None:
     """Raises ValueError naming the first of the fields ``names`` outside (0, 1]."""
-    for name in names:
-        value = getattr(settings, name)
-        if not 0 < value <= 1:
-            raise ValueError(
-                f"{type(settings).__name__}.{name} must be in (0, 1], got {value!r}. Fix: give "
-                f"a value above 0 and at most 1, e.g. the course's "
-                f"{name}={_default(settings, name)!r}."
-            )
+    _check_each(
+        settings,
+        names,
+        lambda value: 0 < value <= 1,
+        "in (0, 1]",
+        "a value above 0 and at most 1",
+    )
 
 
 def check_branch_widths(settings: Any) -> None:
