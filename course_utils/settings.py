@@ -27,6 +27,11 @@ import pandas as pd
 
 from course_utils.envs import ENV_ID, reward_threshold
 
+EVAL_SEED_OFFSET = 10_000
+"""Greedy evaluation episode ``i`` resets with ``seed + EVAL_SEED_OFFSET + i``: other starts
+than the training episodes' (RLlib seeds its envs from ``seed`` plus a few), the same ones at
+every evaluation of a run."""
+
 FAST_ENV_VAR = "COURSE_FAST"
 """Set to ``1`` (``make test`` and CI do) to shrink every training budget to seconds."""
 
@@ -248,8 +253,17 @@ class RunSettings:
     eval_episodes: int = 20
     """Greedy episodes per evaluation; their mean return is the success measure."""
     target_return: float | None = None
-    """Early stop once a greedy evaluation's mean return reaches this. None: the env's own
-    bar, its Gymnasium spec's ``reward_threshold`` (the dict CartPole's is CartPole-v1's)."""
+    """The greedy mean return that counts as solved. None: the env's own bar, its Gymnasium
+    spec's ``reward_threshold`` (the dict CartPole's is CartPole-v1's, 475)."""
+    confirm_episodes: int = 100
+    """Greedy episodes of the confirmation: when an evaluation reaches the target, a run is
+    solved only if the same network also reaches it over this many fresh episodes, else
+    training goes on. The evaluation that first crosses the target is the best of many tries
+    on one fixed set of starts, so it overstates the agent; Gymnasium defines solving
+    CartPole-v1 as a mean of at least 475 over 100 consecutive episodes."""
+    confirm_seed_offset: int = 20_000
+    """Confirmation episode ``i`` resets with ``seed + confirm_seed_offset + i``: starts that
+    no training episode and no evaluation (``seed + 10,000 + i``) of the run uses."""
     checkpoint_every_iterations: int = 10
     """Save a checkpoint this often (and always at the end or on Ctrl-C), with ``out_dir``."""
 
@@ -263,10 +277,19 @@ class RunSettings:
                 "max_env_steps",
                 "eval_every_env_steps",
                 "eval_episodes",
+                "confirm_episodes",
                 "checkpoint_every_iterations",
             ],
         )
         check_non_negative(self, ["seed"])
+        if self.confirm_seed_offset < EVAL_SEED_OFFSET + self.eval_episodes:
+            raise ValueError(
+                f"{type(self).__name__}.confirm_seed_offset must be at least "
+                f"{EVAL_SEED_OFFSET + self.eval_episodes:,} (the evaluation's seeds end at "
+                f"seed + {EVAL_SEED_OFFSET:,} + eval_episodes), got {self.confirm_seed_offset!r}: "
+                "the confirmation must play starts the evaluation did not. Fix: give "
+                f"{_default(self, 'confirm_seed_offset')!r}, the course's."
+            )
         if self.target_return is not None and not math.isfinite(self.target_return):
             raise ValueError(
                 f"{type(self).__name__}.target_return must be a finite return or None (the "
@@ -288,6 +311,7 @@ FAST_BUDGET = {
     "max_env_steps": 1_500,
     "eval_every_env_steps": 500,
     "eval_episodes": 3,
+    "confirm_episodes": 10,
     "checkpoint_every_iterations": 2,
 }
 """What ``COURSE_FAST=1`` changes for every algorithm: budgets only, never the algorithm or
