@@ -1,10 +1,20 @@
-"""Time to solve the dict CartPole: wall seconds until a greedy evaluation reaches its bar.
+"""Time to solve the dict CartPole: wall seconds until a run is solved, confirmed on fresh episodes.
 
 For each configuration and seed, one run after another in this process: the clock starts
-before ``ray.init`` and stops at the first greedy evaluation (20 episodes, every
-``eval_every_env_steps`` env steps, the course's cadence unless set; evaluation time counts)
-whose mean return reaches the env's ``reward_threshold`` (CartPole-v1's, 475), or at the
-time cap (reported as unsolved, never hidden).
+before ``ray.init`` and stops when the run is solved as the course's loop defines it: a
+greedy evaluation (20 episodes, every ``eval_every_env_steps`` env steps, the course's cadence
+unless set) whose mean return reaches the env's ``reward_threshold`` (CartPole-v1's, 475),
+confirmed by 100 greedy episodes from start seeds no training or evaluation episode used
+(``RunSettings.confirm_episodes``); a confirmation that falls short lets training go on. The
+evaluations' and confirmations' time counts. A run still unsolved at the time cap is
+reported as unsolved, never hidden. Each record keeps the first crossing (env steps and loop
+seconds of the first evaluation at the threshold, confirmed or not), the confirmed solve and
+the confirmed mean return.
+
+Env steps to solve are deterministic on one machine, not across machines: float kernels
+differ between CPUs, a network that differs in its last bits acts differently in some state,
+and from then on the runs part (the same seed took 3,081 env steps on one 2-core machine and
+11,420 on another of the same kind).
 
 Configurations:
     dict               the course default (DQNSettings()): the per-key dict encoder, the
@@ -19,7 +29,8 @@ Configurations:
 
 Every ``DQNSettings`` field the benchmark does not fix itself is an option (``--help`` lists
 them), for trying variants; the fixed ones are the seed (``--seeds``), the model and replay
-(the configuration), and the measure (``--max-steps``, 20 episodes, the env's threshold).
+(the configuration), and the measure (``--max-steps``, 20 episodes, the env's threshold, the
+confirmation's 100 episodes and seeds).
 
 Each record keeps the run's learning curve too (env steps, wall seconds, greedy and training
 return after every iteration), so notebook 05 draws curves over seeds from the committed
@@ -29,7 +40,7 @@ when, how and where it was measured: each record names its session, and the file
 only the configuration and seed pairs run now and keeps the file's other records.
 
 Usage:
-    python benchmarks/time_to_solve.py                       # all configs, seeds 0-4
+    python benchmarks/time_to_solve.py                       # all configs, seeds 0-9
     python benchmarks/time_to_solve.py --configs dict --seeds 0 --json out.json
     python benchmarks/time_to_solve.py --configs dict flat --json benchmarks/results.json --merge
     python benchmarks/time_to_solve.py --configs dict --lr 3e-3 --n-step 3
@@ -77,7 +88,13 @@ if TYPE_CHECKING:
 RESULTS_FORMAT = "time-to-solve/v2"
 """Tag of the ``--json`` file: ``{"format", "sessions", "records"}`` (v1 was a bare list)."""
 
-CURVE_COLUMNS = ("env_steps", "time_s", "eval_return_mean", "episode_return_mean")
+CURVE_COLUMNS = (
+    "env_steps",
+    "time_s",
+    "eval_return_mean",
+    "confirm_return_mean",
+    "episode_return_mean",
+)
 """History columns a record keeps as its learning curve, one list per column."""
 
 EVAL_EPISODES = 20
@@ -88,6 +105,8 @@ FIXED_FIELDS = (
     "max_env_steps",
     "eval_episodes",
     "target_return",
+    "confirm_episodes",
+    "confirm_seed_offset",
 )
 """DQNSettings fields the benchmark sets itself (seeds, configurations, the measure)."""
 
@@ -250,13 +269,24 @@ def run_record(
 ) -> dict:
     """The benchmark record of one finished run of configuration ``name``."""
     steps = result.env_steps
-    loop_s = float(result.history["time_s"].iloc[-1])
+    history = result.history
+    loop_s = float(history["time_s"].iloc[-1])
+    crossing = result.first_crossing_env_steps
+    crossing_s = None
+    if crossing is not None:
+        crossing_s = float(history.loc[history["env_steps"] == crossing, "time_s"].iloc[0])
     return {
         "config": name,
         "seed": result.settings.seed,
         "solved": bool(result.solved and wall_s <= cap_s),
         "wall_s": round(wall_s, 1),
         "env_steps": steps,
+        "confirmed_return": None if not result.solved else round(result.confirmed_return, 1),
+        "first_crossing_env_steps": crossing,
+        "first_crossing_loop_s": crossing_s,
+        "failed_confirmations": int(
+            (history["confirm_return_mean"] < result.settings.target()).sum()
+        ),
         "steps_per_s": round(steps / wall_s, 1),
         # Without Ray's start and the algorithm's build: the training loop's own pace.
         "loop_steps_per_s": round(steps / loop_s, 1),
@@ -389,13 +419,16 @@ def _stop_at_cap(start: float, cap_s: float) -> None:
 def print_table(records: list[dict]) -> None:
     """Prints one row per run and one summary row per configuration."""
     header = f"{'config':<18} {'seed':>4} {'solved':>6} {'wall_s':>7} {'env_steps':>9} "
+    header += f"{'crossed':>8} {'failed':>6} {'confirmed':>9} "
     header += f"{'steps/s':>8} {'loop/s':>7} {'rss_mb':>7}"
     print(header)
     for r in records:
+        confirmed = "-" if r["confirmed_return"] is None else f"{r['confirmed_return']:.1f}"
+        crossed = r["first_crossing_env_steps"] or "-"
         print(
             f"{r['config']:<18} {r['seed']:>4} {r['solved']!s:>6} {r['wall_s']:>7.1f} "
-            f"{r['env_steps']:>9} {r['steps_per_s']:>8.1f} {r['loop_steps_per_s']:>7.1f} "
-            f"{r['peak_rss_mb']:>7}"
+            f"{r['env_steps']:>9} {crossed:>8} {r['failed_confirmations']:>6} {confirmed:>9} "
+            f"{r['steps_per_s']:>8.1f} {r['loop_steps_per_s']:>7.1f} {r['peak_rss_mb']:>7}"
         )
     print()
     summary = f"{'config':<18} {'solved':>6} {'median_wall_s':>13} {'max_wall_s':>10} "
@@ -415,7 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The benchmark's own options, then one per DQNSettings field it does not fix."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--configs", nargs="+", default=list(CONFIGURATIONS))
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    parser.add_argument("--seeds", nargs="+", type=int, default=list(range(10)))
     parser.add_argument("--cap-s", type=float, default=120.0, help="time cap per run")
     parser.add_argument("--max-steps", type=int, default=150_000, help="env-step cap per run")
     parser.add_argument("--json", type=Path, help="write the records to this file")
@@ -444,6 +477,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         settings_from_args(DQNSettings, args, parser, FAST_DQN),
         eval_episodes=EVAL_EPISODES,
         target_return=None,  # the env's reward_threshold
+        confirm_episodes=RunSettings.confirm_episodes,  # 100, also in fast mode's test
+        confirm_seed_offset=RunSettings.confirm_seed_offset,
         max_env_steps=args.max_steps,
     )
     records = []

@@ -3,10 +3,10 @@
 :func:`train_loop` takes an algorithm that is already built (DQN from
 :func:`course_utils.training.train`, PPO from :func:`course_utils.ppo.train_ppo`, one restored
 from a checkpoint) and the :class:`~course_utils.settings.RunSettings` part of its settings,
-and calls ``algo.train()`` until a greedy evaluation reaches the target or the budget runs
-out: a progress bar, one row of history per iteration, greedy evaluation, checkpoints, and
-Ctrl-C or SIGTERM ending the run cleanly after the current iteration. It never builds an
-algorithm.
+and calls ``algo.train()`` until the run is solved or the budget runs out: a progress bar,
+one row of history per iteration, greedy evaluation, a confirmation on fresh episodes before a
+run counts as solved, checkpoints (the last and the best) saved whole, and Ctrl-C or SIGTERM
+ending the run cleanly after the current iteration. It never builds an algorithm.
 
 Example:
     >>> from course_utils.ray_session import ray_session
@@ -46,18 +46,23 @@ from ray.rllib.utils.metrics import (
 from tqdm.auto import tqdm
 
 from course_utils.evaluation import evaluate_module
-from course_utils.settings import RunSettings
+from course_utils.files import written_whole
+from course_utils.settings import EVAL_SEED_OFFSET, RunSettings
 
 HISTORY_FILE = "history.csv"
-"""The run's history in ``out_dir``, written with every checkpoint."""
+"""The run's history in ``out_dir``, written after every checkpoint it describes."""
 
 SETTINGS_FILE = "settings.json"
 """The run's settings in ``out_dir`` (a flat dict of fields), written when training starts
 (``training.resume`` reads them)."""
 
-EVAL_SEED_OFFSET = 10_000
-"""Greedy evaluations reset with ``settings.seed + EVAL_SEED_OFFSET``: other starts than the
-training episodes', the same ones at every evaluation of a run."""
+CHECKPOINT_DIR = "checkpoint"
+"""The run's last state in ``out_dir``: an RLlib algorithm checkpoint, what a resume continues."""
+
+BEST_MODULE_DIR = "best_module"
+"""The run's best network in ``out_dir``: an RLlib RLModule checkpoint of the confirmed
+network of a solved run, else of the best greedy evaluation (``train`` exports it as
+``policy.pt``)."""
 
 
 @dataclasses.dataclass
@@ -71,17 +76,35 @@ class TrainingResult:
     checkpoint: Path | None
     """The last checkpoint, or None if none was written."""
     solved: bool
-    """Whether a greedy evaluation reached ``settings.target()``."""
+    """Whether the run is solved: a greedy evaluation reached ``settings.target()`` and the
+    confirmation on ``settings.confirm_episodes`` fresh episodes did too."""
     interrupted: bool
     """Whether Ctrl-C or SIGTERM ended the run (history and checkpoint are still good)."""
     algo: Algorithm
     settings: RunSettings
+    best_module: Path | None = None
+    """The best network's RLModule checkpoint (:data:`BEST_MODULE_DIR`), or None without
+    ``out_dir`` or evaluation."""
 
     @property
     def best_eval_return(self) -> float:
         """Best greedy evaluation mean return of the run (NaN if never evaluated)."""
         # pandas' max skips NaN, and is NaN where there is nothing else.
         return float(self.history["eval_return_mean"].max())
+
+    @property
+    def confirmed_return(self) -> float:
+        """Mean return of the run's last confirmation (the solving one if solved; NaN if none
+        ran)."""
+        confirmations = self.history["confirm_return_mean"].dropna()
+        return float(confirmations.iloc[-1]) if len(confirmations) else math.nan
+
+    @property
+    def first_crossing_env_steps(self) -> int | None:
+        """Env steps at the first greedy evaluation that reached the target, confirmed or not
+        (None if none did)."""
+        crossed = self.history[self.history["eval_return_mean"] >= self.settings.target()]
+        return int(crossed["env_steps"].iloc[0]) if len(crossed) else None
 
     @property
     def env_steps(self) -> int:
@@ -92,8 +115,8 @@ class TrainingResult:
 def iteration_row(result: dict, iteration: int) -> dict[str, float]:
     """Picks the course's metrics out of one ``algo.train()`` result dict.
 
-    ``time_s`` and ``eval_return_mean`` are left NaN for the loop to fill in, since the
-    iteration's time includes its evaluation.
+    ``time_s``, ``eval_return_mean`` and ``confirm_return_mean`` are left NaN for the loop
+    to fill in, since the iteration's time includes its evaluation and confirmation.
     """
     runners = result.get(ENV_RUNNER_RESULTS, {})
     learner = result.get(LEARNER_RESULTS, {}).get(DEFAULT_MODULE_ID, {})
@@ -103,6 +126,7 @@ def iteration_row(result: dict, iteration: int) -> dict[str, float]:
         "time_s": math.nan,
         "episode_return_mean": float(runners.get(EPISODE_RETURN_MEAN, math.nan)),
         "eval_return_mean": math.nan,
+        "confirm_return_mean": math.nan,
         # DQN reports its TD loss; PPO its clipped surrogate (policy) loss.
         "loss": float(learner.get(QF_LOSS_KEY, learner.get(POLICY_LOSS_KEY, math.nan))),
     }
@@ -157,20 +181,52 @@ def stop_on_signals() -> Iterator[StopRequest]:
             signal.signal(signum, old)
 
 
+@contextlib.contextmanager
+def hold_signals() -> Iterator[None]:
+    """Holds SIGINT and SIGTERM back while a save must not be cut, and delivers them after.
+
+    Used for the final save of :func:`train_loop` and for ``train``'s export: a Ctrl-C or a
+    SIGTERM during the write waits until the files are whole, then acts as it would have
+    (Python's SIGINT raises ``KeyboardInterrupt``, SIGTERM ends the process). Outside the main
+    thread nothing is installed.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    watched = (signal.SIGINT, signal.SIGTERM)
+    previous = {signum: signal.getsignal(signum) for signum in watched}
+    held: list[int] = []
+    for signum in watched:
+        signal.signal(signum, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
+        for signum in dict.fromkeys(held):  # Each signal once, in the order they came.
+            signal.raise_signal(signum)
+
+
 def algorithm_name(settings: RunSettings) -> str:
     """``"DQN"`` for ``DQNSettings``, ``"PPO"`` for ``PPOSettings``: the class name's stem."""
     return type(settings).__name__.removesuffix("Settings")
 
 
 def summary_line(result: TrainingResult) -> str:
-    """One line on how a run ended, e.g. ``DQN solved: ... env steps, ... s, greedy mean ...``."""
+    """One line on how a run ended, e.g. ``DQN solved after ... env steps and ... s; ...``."""
     ending = "interrupted" if result.interrupted else "solved" if result.solved else "stopped"
     seconds = result.history["time_s"].iloc[-1] if len(result.history) else 0.0
-    return (
+    line = (
         f"{algorithm_name(result.settings)} {ending} after {result.env_steps:,} env steps and "
         f"{seconds:.0f} s; "
-        f"best greedy mean return {result.best_eval_return:.1f}"
     )
+    if result.solved:
+        return line + (
+            f"confirmed mean return {result.confirmed_return:.1f} over "
+            f"{result.settings.confirm_episodes} fresh episodes (the target was first reached "
+            f"at {result.first_crossing_env_steps:,} env steps)"
+        )
+    return line + f"best greedy mean return {result.best_eval_return:.1f}"
 
 
 def train_loop(
@@ -182,31 +238,42 @@ def train_loop(
     on_iteration: Callable[[pd.DataFrame], None] | None = None,
     history: pd.DataFrame | None = None,
 ) -> TrainingResult:
-    """Trains ``algo`` until a greedy evaluation reaches the target or the budget runs out.
+    """Trains ``algo`` until the run is solved or the budget runs out.
 
     Needs a running Ray (see :func:`course_utils.ray_session.ray_session`) and reads only
     the :class:`~course_utils.settings.RunSettings` fields of ``settings``, the ones ``algo``
     was built from. Greedy evaluation is :func:`~course_utils.evaluation.evaluate_module`
-    (the argmax of DQN's Q-values or of PPO's ``action_dist_inputs``) against
-    ``settings.target()``. ``algo`` may be restored from a checkpoint: its env-step counter
-    carries on, and so do the iterations and times of ``history``, the run's history so far
-    (see ``training.resume``).
+    (the argmax of DQN's Q-values or of PPO's ``action_dist_inputs``) on
+    ``settings.eval_episodes`` episodes; when its mean reaches ``settings.target()``, the same
+    network plays ``settings.confirm_episodes`` fresh episodes, and only if their mean reaches
+    the target too is the run solved and ended. ``algo`` may be restored from a checkpoint: its
+    env-step counter carries on, and so do the iterations and times of ``history``, the run's
+    history so far (see ``training.resume``).
 
-    ``out_dir`` (None: no files) gets ``settings.json`` at the start, ``checkpoint/`` and
-    ``history.csv`` every ``checkpoint_every_iterations`` and at the end. ``on_iteration``
-    is called with the history after every iteration, e.g. to redraw a live learning curve.
-    Ctrl-C or SIGTERM stops the loop after the current iteration (a second Ctrl-C at once),
-    keeping the history and writing a checkpoint of the current state.
+    ``out_dir`` (None: no files) gets ``settings.json`` at the start, ``checkpoint/`` (the
+    last state) and then ``history.csv`` every ``checkpoint_every_iterations`` and at the end,
+    and ``best_module/`` whenever an evaluation beats the best so far. Each is written to a
+    temporary name and moved into place (:func:`course_utils.files.written_whole`), so a
+    crash or a full disk keeps the previous one; signals wait during the final save.
+    ``on_iteration`` is called with the history after every iteration, e.g. to redraw a live
+    learning curve. Ctrl-C or SIGTERM stops the loop after the current iteration (a second
+    Ctrl-C at once), keeping the history and writing a checkpoint of the current state.
     """
     torch.set_num_threads(settings.torch_threads)
     target = settings.target()
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        (out / SETTINGS_FILE).write_text(json.dumps(dataclasses.asdict(settings), indent=2))
+        with written_whole(out / SETTINGS_FILE) as temporary:
+            temporary.write_text(json.dumps(dataclasses.asdict(settings), indent=2))
     rows: list[dict[str, float]] = [] if history is None else history.to_dict("records")
     solved = interrupted = False
     checkpoint: Path | None = None
+    best_module: Path | None = None
+    # The best greedy mean so far (pandas' max skips NaN); a new run has none.
+    best_return = -math.inf if history is None else float(history["eval_return_mean"].max())
+    if math.isnan(best_return):
+        best_return = -math.inf
     # History length at the last checkpoint, so no state is saved twice (a new run: none yet).
     checkpointed_rows = len(rows) if history is not None else -1
     start = time.perf_counter() - (rows[-1]["time_s"] if rows else 0.0)
@@ -218,10 +285,22 @@ def train_loop(
         desc=algorithm_name(settings),
     )
 
+    def greedy_mean(episodes: int, seed_offset: int) -> float:
+        """The greedy mean return of the current network over ``episodes`` episodes."""
+        return evaluate_module(
+            algo.get_module(),
+            episodes=episodes,
+            seed=settings.seed + seed_offset,
+            env_id=settings.env_id,
+        ).mean_return
+
     def save() -> Path:
-        """Writes the history and a checkpoint together, so a resume finds them in step."""
-        pd.DataFrame(rows, columns=HISTORY_COLUMNS).to_csv(out / HISTORY_FILE, index=False)
-        return Path(algo.save_to_path(out / "checkpoint"))
+        """Writes the checkpoint, then the history that describes it, each whole."""
+        with written_whole(out / CHECKPOINT_DIR) as temporary:
+            algo.save_to_path(temporary)
+        with written_whole(out / HISTORY_FILE) as temporary:
+            pd.DataFrame(rows, columns=HISTORY_COLUMNS).to_csv(temporary, index=False)
+        return out / CHECKPOINT_DIR
 
     try:
         with stop_on_signals() as stop:
@@ -233,14 +312,17 @@ def train_loop(
                 is_last = row["env_steps"] >= settings.max_env_steps
                 if row["env_steps"] >= next_evaluation or is_last:
                     next_evaluation = (row["env_steps"] // every + 1) * every
-                    evaluation = evaluate_module(
-                        algo.get_module(),
-                        episodes=settings.eval_episodes,
-                        seed=settings.seed + EVAL_SEED_OFFSET,
-                        env_id=settings.env_id,
-                    )
-                    row["eval_return_mean"] = evaluation.mean_return
-                    solved = evaluation.mean_return >= target
+                    row["eval_return_mean"] = greedy_mean(settings.eval_episodes, EVAL_SEED_OFFSET)
+                    if row["eval_return_mean"] >= target:
+                        row["confirm_return_mean"] = greedy_mean(
+                            settings.confirm_episodes, settings.confirm_seed_offset
+                        )
+                        solved = row["confirm_return_mean"] >= target
+                    if out is not None and (solved or row["eval_return_mean"] > best_return):
+                        best_return = row["eval_return_mean"]
+                        with written_whole(out / BEST_MODULE_DIR) as temporary:
+                            algo.get_module().save_to_path(temporary)
+                        best_module = out / BEST_MODULE_DIR
                 row["time_s"] = round(time.perf_counter() - start, 3)
                 rows.append(row)
                 bar.update(row["env_steps"] - bar.n)
@@ -261,7 +343,10 @@ def train_loop(
     finally:
         bar.close()
     if out is not None and checkpointed_rows != len(rows):
-        checkpoint = save()
+        with hold_signals():
+            checkpoint = save()
+    if best_module is None and out is not None and (out / BEST_MODULE_DIR).is_dir():
+        best_module = out / BEST_MODULE_DIR  # A resumed run's best so far.
     result = TrainingResult(
         history=pd.DataFrame(rows, columns=HISTORY_COLUMNS),
         checkpoint=checkpoint,
@@ -269,6 +354,7 @@ def train_loop(
         interrupted=interrupted,
         algo=algo,
         settings=settings,
+        best_module=best_module,
     )
     if progress:
         # One plain line that stays readable where the live bar does not (a stored notebook).

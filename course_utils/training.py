@@ -28,6 +28,7 @@ from ray.rllib.core.rl_module.rl_module import RLModule
 
 from course_utils.dqn import CourseDQN
 from course_utils.envs import observation_space, register_course_env, register_with_rllib
+from course_utils.files import recover_previous
 from course_utils.models import (
     DEFAULT_BRANCH_HIDDENS,
     DEFAULT_TRUNK_HIDDENS,
@@ -35,6 +36,7 @@ from course_utils.models import (
     module_of_config,
 )
 from course_utils.run import (
+    CHECKPOINT_DIR,
     HISTORY_COLUMNS,
     HISTORY_FILE,
     SETTINGS_FILE,
@@ -330,9 +332,6 @@ RENAMED_SETTINGS = {"train_batch_size": "minibatch_size"}
 """:class:`DQNSettings` fields renamed since an earlier course version (old name -> new), so
 that a ``settings.json`` from before says what its field is called now."""
 
-CHECKPOINT_DIR = "checkpoint"
-"""The run's checkpoint folder in ``out_dir`` (:func:`course_utils.run.train_loop` writes it)."""
-
 
 @dataclasses.dataclass
 class SavedRun:
@@ -513,6 +512,7 @@ def read_run(out_dir: str | Path) -> SavedRun:
     settings = read_settings(out / SETTINGS_FILE)
     history = read_history(out / HISTORY_FILE)
     checkpoint = out / CHECKPOINT_DIR
+    recover_previous(checkpoint)  # A save that died between its two renames.
     check_checkpoint(checkpoint)
     trained_on = checkpoint_env_id(checkpoint)
     if trained_on != settings.env_id:

@@ -257,8 +257,9 @@ def write_run(out: Path) -> Path:
     settings it was trained with, a history of three iterations."""
     shutil.copytree(pretrained.CHECKPOINT, out / CHECKPOINT_DIR)
     (out / SETTINGS_FILE).write_text(json.dumps(dataclasses.asdict(DQNSettings()), indent=2))
-    rows = [[1, 1000, 2.5, 21.0, 9.4, 0.5], [2, 2000, 5.0, 40.0, 120.0, 0.6]]
-    rows.append([3, 3081, 8.1, 80.0, 500.0, 0.7])
+    nan = float("nan")  # No confirmation where the evaluation did not reach the target.
+    rows = [[1, 1000, 2.5, 21.0, 9.4, nan, 0.5], [2, 2000, 5.0, 40.0, 120.0, nan, 0.6]]
+    rows.append([3, 3081, 8.1, 80.0, 500.0, 498.2, 0.7])
     pd.DataFrame(rows, columns=HISTORY_COLUMNS).to_csv(out / HISTORY_FILE, index=False)
     return out
 

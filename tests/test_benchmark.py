@@ -109,6 +109,9 @@ def test_command_line_runs_each_configuration_and_seed_with_the_measure(
             "steps_per_s": 10.0,
             "loop_steps_per_s": 12.0,
             "peak_rss_mb": 1,
+            "confirmed_return": None,
+            "first_crossing_env_steps": None,
+            "failed_confirmations": 0,
         }
 
     monkeypatch.setattr(time_to_solve, "run_once", fake_run_once)
@@ -130,6 +133,7 @@ def test_command_line_runs_each_configuration_and_seed_with_the_measure(
         assert cap_s == 9.0 and settings.lr == 0.002
         assert (settings.max_env_steps, settings.eval_every_env_steps) == (3_000, 300)
         assert (settings.eval_episodes, settings.target_return) == (20, None)
+        assert (settings.confirm_episodes, settings.confirm_seed_offset) == (100, 20_000)
         assert settings.target() == REWARD_THRESHOLD
     content = json.loads(out.read_text())
     assert [record["seed"] for record in content["records"]] == [4, 5, 4, 5]
@@ -166,14 +170,16 @@ def test_history_curve_writes_nan_as_null():
         {
             "env_steps": [500, 1000],
             "time_s": [0.12345, 1.5],
-            "eval_return_mean": [np.nan, 20.0],
+            "eval_return_mean": [np.nan, 480.0],
+            "confirm_return_mean": [np.nan, 476.5],
             "episode_return_mean": [np.nan, np.nan],
         }
     )
     assert time_to_solve.history_curve(history) == {
         "env_steps": [500.0, 1000.0],
         "time_s": [0.123, 1.5],
-        "eval_return_mean": [None, 20.0],
+        "eval_return_mean": [None, 480.0],
+        "confirm_return_mean": [None, 476.5],
         "episode_return_mean": [None, None],
     }
 
