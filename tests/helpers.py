@@ -13,8 +13,9 @@ import torch
 from ray.rllib.core.rl_module.rl_module import RLModule
 
 from course_utils.deployment import export_policy
-from course_utils.envs import dict_observation_space
-from course_utils.evaluation import ObservationBatch, stack_observations
+from course_utils.envs import REWARD_THRESHOLD, dict_observation_space
+from course_utils.evaluation import ObservationBatch, evaluate_module, stack_observations
+from course_utils.run import TrainingResult
 from course_utils.training import DQNSettings, build_module
 
 
@@ -118,3 +119,25 @@ def run_without_ray(script: str) -> list[str]:
         check=True,
     )
     return completed.stdout.split()
+
+
+def assert_confirmed_solve(result: TrainingResult) -> None:
+    """The learning tests' criterion: the run is solved, its confirmation played the
+    settings' 100 fresh episodes and reached the env's threshold, and playing the final
+    network on those episodes again gives the same mean (the claim is the agent's, not the
+    log's)."""
+    settings = result.settings
+    assert result.solved, (
+        f"seed {settings.seed} not solved within {settings.max_env_steps:,} env steps; best "
+        f"greedy mean {result.best_eval_return:.1f}\n{result.history.to_string()}"
+    )
+    assert settings.confirm_episodes == 100 and settings.eval_episodes == 20
+    assert result.confirmed_return >= settings.target() == REWARD_THRESHOLD
+    again = evaluate_module(
+        result.algo.get_module(),
+        episodes=settings.confirm_episodes,
+        seed=settings.seed + settings.confirm_seed_offset,
+        env_id=settings.env_id,
+    )
+    assert again.mean_return == result.confirmed_return
+    assert result.env_steps <= settings.max_env_steps + 2_000  # within one iteration of it

@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 import pytest
+from helpers import assert_confirmed_solve
 
 from course_utils.camera_env import ENV_ID
 from course_utils.envs import REWARD_THRESHOLD
@@ -24,18 +25,12 @@ BUDGET_ENV_STEPS = 20_000
 
 @pytest.mark.learning
 def test_the_camera_agent_reaches_a_greedy_mean_of_475(ray_for_module: dict) -> None:
-    """Seed 0 reaches a greedy mean return of at least 475 over 20 episodes within the
-    budget (training stops at that evaluation)."""
+    """Seed 0 is solved within the budget: a greedy evaluation of 20 episodes at 475,
+    confirmed on 100 fresh episodes (training stops there)."""
     settings = DQNSettings(env_id=ENV_ID, seed=0, max_env_steps=BUDGET_ENV_STEPS)
     result = train(settings, progress=False)
     try:
-        assert result.solved, (
-            f"not solved within {BUDGET_ENV_STEPS:,} env steps; best greedy mean "
-            f"{result.best_eval_return:.1f}\n{result.history.to_string()}"
-        )
-        assert result.best_eval_return >= REWARD_THRESHOLD
-        assert settings.eval_episodes == 20
-        assert result.env_steps <= settings.max_env_steps + settings.steps_per_iteration
+        assert_confirmed_solve(result)
     finally:
         result.algo.stop()
 

@@ -7,13 +7,13 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from helpers import ppo_module, run_without_ray, sampled_observations
+from helpers import assert_confirmed_solve, ppo_module, run_without_ray, sampled_observations
 from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
 
 from course_utils.deployment import export_policy, load_policy
 from course_utils.diagram import count_params
-from course_utils.envs import ENV_ID, REWARD_THRESHOLD, dict_observation_space
+from course_utils.envs import ENV_ID, dict_observation_space
 from course_utils.evaluation import evaluate_module, module_action_scores, module_policy
 from course_utils.models import DictEncoder, DictPPOCatalog
 from course_utils.ppo import (
@@ -260,16 +260,12 @@ LEARNING_SEEDS = (0, 1, 2, 3, 4)
 @pytest.mark.learning
 @pytest.mark.parametrize("seed", LEARNING_SEEDS)
 def test_default_ppo_settings_solve_dict_cartpole(ray_for_module, seed):
-    """The learning claim for PPO: with the defaults (full mode), every validated seed reaches
-    a greedy mean return of at least the env's reward threshold (475) over 20 episodes within
-    the env-step budget."""
+    """The learning claim for PPO: with the defaults (full mode), every validated seed is
+    solved within the env-step budget: a greedy evaluation of 20 episodes at the env's reward
+    threshold (475), confirmed on 100 fresh episodes."""
     settings = PPOSettings(seed=seed)  # Full-mode budgets whatever COURSE_FAST says.
     result = train_ppo(settings, progress=False)
     try:
-        assert result.solved, (
-            f"seed {seed} not solved within {settings.max_env_steps} env steps; best greedy "
-            f"mean {result.best_eval_return:.1f}\n{result.history.to_string()}"
-        )
-        assert result.best_eval_return >= REWARD_THRESHOLD
+        assert_confirmed_solve(result)
     finally:
         result.algo.stop()

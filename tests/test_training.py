@@ -9,10 +9,11 @@ import math
 
 import numpy as np
 import pytest
+from helpers import assert_confirmed_solve
 from ray.rllib.algorithms.dqn import DQNConfig
 
 from course_utils import camera_env
-from course_utils.envs import ENV_ID, REWARD_THRESHOLD, dict_observation_space
+from course_utils.envs import ENV_ID, dict_observation_space
 from course_utils.evaluation import module_q_values, stack_observations
 from course_utils.models import configure_model, module_of_config
 from course_utils.run import SETTINGS_FILE, summary_line
@@ -320,17 +321,12 @@ LEARNING_SEEDS = (0, 1, 2, 3, 4)
 @pytest.mark.learning
 @pytest.mark.parametrize("seed", LEARNING_SEEDS)
 def test_default_settings_solve_dict_cartpole(ray_for_module, seed):
-    """The learning claim: with the course defaults (full mode), every validated seed reaches
-    a greedy mean return of at least the env's reward threshold (475) over 20 episodes within
-    the env-step budget."""
+    """The learning claim: with the course defaults (full mode), every validated seed is
+    solved within the env-step budget: a greedy evaluation of 20 episodes at the env's reward
+    threshold (475), confirmed on 100 fresh episodes."""
     settings = DQNSettings(seed=seed)  # Full-mode budgets whatever COURSE_FAST says.
     result = train(settings, progress=False)
     try:
-        assert result.solved, (
-            f"seed {seed} not solved within {settings.max_env_steps} env steps; best greedy "
-            f"mean {result.best_eval_return:.1f}\n{result.history.to_string()}"
-        )
-        assert result.best_eval_return >= REWARD_THRESHOLD
-        assert result.env_steps <= settings.max_env_steps + settings.steps_per_iteration
+        assert_confirmed_solve(result)
     finally:
         result.algo.stop()
