@@ -1,9 +1,11 @@
 """Notebook 07's ablation: DQN on the camera CartPole with and without its camera, seeds 0-4.
 
 For each configuration and seed, one run after another in this process, with the course's
-default DQN settings (``DQNSettings``) and the same env-step budget; a run stops early at the
-first greedy evaluation (20 episodes, every 1,000 env steps) whose mean return reaches the
-env's ``reward_threshold`` (475, CartPole-v1's).
+default DQN settings (``DQNSettings``) and the same env-step budget; a run stops early when
+it is solved as the course's loop defines it: a greedy evaluation (20 episodes, every 1,000
+env steps) whose mean return reaches the env's ``reward_threshold`` (475, CartPole-v1's),
+confirmed on 100 fresh episodes. The committed ``camera_ablation.json`` was measured before
+the confirmation existed (2026-12-15): its runs stopped at the first evaluation at 475.
 The measure is env steps, which do not depend on the machine's load: a seed's run is
 deterministic (the replay buffer is seeded too).
 

@@ -214,7 +214,7 @@ def build_ppo_algo(settings: PPOSettings) -> Algorithm:
 def train_ppo(
     settings: PPOSettings | None = None, *, algo: Algorithm | None = None, **loop_kwargs: Any
 ) -> TrainingResult:
-    """Trains PPO with the course's loop until a greedy evaluation reaches the target.
+    """Trains PPO with the course's loop until the run is solved (confirmed) or the budget ends.
 
     Needs a running Ray. As :func:`course_utils.training.train` for DQN: ``settings``
     default to :func:`default_ppo_settings`, ``algo`` to :func:`build_ppo_algo`'s, and

@@ -309,7 +309,7 @@ def seed_replay_buffer(algo: Algorithm, seed: int) -> None:
 def train(
     settings: DQNSettings | None = None, *, algo: Algorithm | None = None, **loop_kwargs: Any
 ) -> TrainingResult:
-    """Trains DQN until a greedy evaluation reaches the target or the budget runs out.
+    """Trains DQN until the run is solved (a confirmed evaluation) or the budget runs out.
 
     Needs a running Ray. The loop is :func:`course_utils.run.train_loop` (progress bar,
     history, greedy evaluation, early stop, checkpoints, Ctrl-C), which gets ``loop_kwargs``;
