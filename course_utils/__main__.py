@@ -14,8 +14,9 @@
   --values 5e-4 2.3e-3``) and seeds (``--seeds 0 1``) with the other settings as for
   ``train``; writes Tune's experiment to ``DIR/sweep/`` and the table to
   ``DIR/results.csv``, and evaluates the best trial's checkpoint.
-- ``evaluate --policy DIR/policy.pt``: plays greedy episodes with the exported policy, on torch
-  alone (Ray is not imported).
+- ``evaluate --policy DIR/policy.pt``: plays greedy episodes with the exported policy on the
+  env it was trained on (recorded in the file; ``--env-id`` plays another env with the same
+  observations), on torch alone (Ray is not imported).
 - ``doctor``: checks this machine for the course.
 - ``lab`` and ``test``: what ``make lab`` and ``make test`` run, for a machine without
   ``make`` (Windows): JupyterLab on the current folder, and ruff plus pytest in fast mode.
@@ -165,6 +166,12 @@ def build_parser(*, train_settings: bool = True) -> argparse.ArgumentParser:
     evaluate.add_argument("--policy", type=Path, required=True, help="a policy.pt from train")
     evaluate.add_argument("--episodes", type=positive_int, default=FINAL_EVAL_EPISODES)
     evaluate.add_argument("--seed", type=non_negative_int, default=FINAL_EVAL_SEED)
+    evaluate.add_argument(
+        "--env-id",
+        metavar="ID",
+        help="the Gymnasium env to play (default: the one the policy was trained on, recorded "
+        "in policy.pt)",
+    )
 
     commands.add_parser("doctor", help="check this machine for the course")
 
@@ -370,12 +377,18 @@ def command_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
 
 
 def command_evaluate(args: argparse.Namespace) -> int:
-    """Greedy evaluation of an exported policy file, without Ray."""
-    from course_utils.deployment import load_policy
+    """Greedy evaluation of an exported policy file on its env (or ``--env-id``), without Ray.
+
+    The env is checked to give the policy's observations before any episode starts.
+    """
+    from course_utils.deployment import checked_env_id, load_policy
     from course_utils.evaluation import run_greedy_episodes
 
     policy = load_policy(args.policy)
-    print_evaluation(run_greedy_episodes(policy, episodes=args.episodes, seed=args.seed))
+    env_id = checked_env_id(policy, args.env_id)
+    print(f"Playing {args.policy} on {env_id}")
+    evaluation = run_greedy_episodes(policy, episodes=args.episodes, seed=args.seed, env_id=env_id)
+    print_evaluation(evaluation)
     return 0
 
 

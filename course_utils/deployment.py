@@ -4,7 +4,9 @@
 GreedyNetwork`) as a ``torch.export`` program with metadata; :func:`load_policy` reads it with
 torch alone as a :class:`TorchPolicy`, which refuses a wrong observation (keys, shapes, dtypes,
 categorical ranges, NaN) with :class:`ObservationError` before it acts; :func:`measure_latency`
-times it.
+times it. The file records the Gymnasium id of the env the module was trained on
+(:attr:`TorchPolicy.env_id`); :func:`checked_env_id` makes sure an env gives the observations
+a policy takes before it plays there.
 
 Notebooks 04, 05, 07 and 08, ``python -m course_utils train|evaluate``,
 ``scripts/make_pretrained.py`` and ``scripts/act_without_ray.py`` use it. It imports no Ray
@@ -35,11 +37,18 @@ import torch
 import tree
 from torch import nn
 
+from course_utils import envs
 from course_utils.evaluation import SCORES_Q_VALUES, GreedyNetwork, ObservationBatch
+from course_utils.files import written_whole
 from course_utils.replay import key_name
 
 POLICY_FORMAT = "rllib-dict-obs-course/policy-v1"
 """Tag written into every exported policy; :func:`load_policy` checks it."""
+
+_ENV_ID = re.compile(r"(?:[A-Za-z0-9_\-]+/)?[A-Za-z0-9_.\-]+")
+"""A Gymnasium env id as the registry names it (``CartPoleWithCamera-v1``, ``ns/Name-v0``),
+without the ``module:`` prefix with which ``gym.make`` imports a module first
+(gymnasium/envs/registration.py:494-497): an id read from a file must not run code."""
 
 
 class ObservationError(ValueError):
@@ -124,7 +133,69 @@ def _input_specs(observation_space: gym.spaces.Dict, path: tuple[str, ...] = ())
     return specs
 
 
-def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: gym.Space) -> Path:
+def _plain_env_id(env_id: Any) -> bool:
+    return isinstance(env_id, str) and bool(_ENV_ID.fullmatch(env_id))
+
+
+def _space_of(env_id: str) -> gym.Space:
+    """The observation space of the Gymnasium env ``env_id`` (a course env's module imported
+    first, which registers it).
+
+    Raises:
+        ValueError: If no env of that id is registered in this process.
+    """
+    try:
+        return envs.observation_space(env_id)
+    except gym.error.Error as error:  # NameNotFound, VersionNotFound, DeprecatedEnv, ...
+        raise ValueError(
+            f"{env_id!r} is not a Gymnasium env registered in this process ({error}). Fix: "
+            "register it (gym.register) first, or give the id of a course env: "
+            f"{sorted(envs.COURSE_ENVS)}."
+        ) from None
+
+
+def _env_of(env_id: str | None, observation_space: gym.Space | None) -> tuple[str, gym.Space]:
+    """The env id and observation space :func:`export_policy` records, each from the other
+    when one is not given, checked to agree for a course env."""
+    if env_id is None:
+        if observation_space is None:
+            raise ValueError(
+                "export_policy needs the env the module was trained on. Fix: pass "
+                "env_id=settings.env_id (the Gymnasium id)."
+            )
+        matches = [i for i in envs.COURSE_ENVS if envs.observation_space(i) == observation_space]
+        if len(matches) != 1:
+            raise ValueError(
+                f"export_policy cannot tell which env the module was trained on: the space "
+                f"{observation_space} is the observation space of {len(matches)} course envs "
+                f"{matches or ''} (of {sorted(envs.COURSE_ENVS)}). Fix: pass env_id=..., the "
+                "Gymnasium id of the env it was trained on (settings.env_id)."
+            )
+        return matches[0], observation_space
+    if not _plain_env_id(env_id):
+        raise ValueError(
+            f"env_id must be a Gymnasium id such as {envs.ENV_ID!r}, got {env_id!r}: an id "
+            "with a 'module:' prefix makes gym.make import that module, and a policy file "
+            "must not ask its reader to. Fix: import the module yourself and give the id alone."
+        )
+    if observation_space is None:
+        return env_id, _space_of(env_id)
+    if env_id in envs.COURSE_ENVS and _space_of(env_id) != observation_space:
+        raise ValueError(
+            f"observation_space {observation_space} is not the observation space of "
+            f"{env_id!r}, {_space_of(env_id)}. Fix: pass the space of the env the module was "
+            "trained on, or leave observation_space out (env_id's is then used)."
+        )
+    return env_id, observation_space
+
+
+def export_policy(
+    rl_module: nn.Module,
+    path: str | Path,
+    *,
+    env_id: str | None = None,
+    observation_space: gym.Space | None = None,
+) -> Path:
     """Writes the module's greedy network to ``path`` (``policy.pt``) as a ``torch.export`` file.
 
     The network returns a DQN module's Q-values or a PPO module's ``action_dist_inputs`` (the
@@ -132,9 +203,27 @@ def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: 
     (a uint8 image as uint8, a ``Discrete`` as int64, floats as float32), so the conversions
     inside it (an image's scaling, a one-hot) run on the same values as in training.
 
+    The file is written under a temporary name beside ``path`` and moved into place when it
+    is complete, so a failure halfway (a full disk, Ctrl-C) leaves the previous ``path`` as
+    it was.
+
+    Args:
+        rl_module: The trained RLlib module (DQN or PPO).
+        path: Where to write the file; its folder is created.
+        env_id: The Gymnasium id of the env the module was trained on (``settings.env_id``),
+            recorded in the file: ``python -m course_utils evaluate`` and
+            ``scripts/act_without_ray.py`` play the policy there. None: the course env
+            (:data:`course_utils.envs.COURSE_ENVS`) whose observation space is
+            ``observation_space``.
+        observation_space: The env's ``Dict`` observation space. None: ``env_id``'s. Given
+            with a course env's id, it must be that env's.
+
     Raises:
-        ValueError: If the space is not a ``Dict`` or holds a key no policy can take.
+        ValueError: If the env is not known or not a plain Gymnasium id, the space is not
+            the env's or not a ``Dict``, or the space holds a key no policy can take.
+        course_utils.files.DiskFullError: If the disk filled up (the previous file is intact).
     """
+    env_id, observation_space = _env_of(env_id, observation_space)
     if not isinstance(observation_space, gym.spaces.Dict):
         raise ValueError(
             f"export_policy needs the env's Dict observation space, got {observation_space}."
@@ -152,6 +241,7 @@ def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: 
         program = torch.export.export(network, (example,), dynamic_shapes=dynamic)
     metadata = {
         "format": POLICY_FORMAT,
+        "env_id": env_id,
         "keys": list(observation_space.spaces),
         "shapes": tree.map_structure(lambda spec: list(spec.shape), specs),
         "flatten": network.flatten,
@@ -162,7 +252,7 @@ def export_policy(rl_module: nn.Module, path: str | Path, *, observation_space: 
     path.parent.mkdir(parents=True, exist_ok=True)
     # A file object, not a path: torch.export names its archives *.pt2 and warns about any
     # other suffix, while the course's convention (and the CLI's contract) is policy.pt.
-    with path.open("wb") as file:
+    with written_whole(path) as temporary, temporary.open("wb") as file:
         torch.export.save(program, file, extra_files={"metadata.json": json.dumps(metadata)})
     return path
 
@@ -338,13 +428,17 @@ class TorchPolicy:
     integers only, since a float there is usually an image already scaled to [0, 1]), the
     range of a categorical key, finite numbers in a float key, and one batch size for all
     keys. A mismatch raises :class:`ObservationError` instead of acting: the network itself
-    would turn any numbers into an action, a NaN included.
+    would turn any numbers into an action, a NaN included. :attr:`env_id` is the Gymnasium id
+    of the env it was trained on.
     """
 
     def __init__(self, network: Callable, metadata: dict[str, Any]) -> None:
         self.network = network
         self.metadata = metadata
         self.keys: list[str] = metadata["keys"]
+        # The Gymnasium id of the env the policy was trained on. Every file load_policy
+        # accepts records it; None only for a policy built by hand.
+        self.env_id: str | None = metadata.get("env_id")
         self.inputs = [InputSpec.from_metadata(entry) for entry in metadata["inputs"]]
         by_path = {spec.path: spec for spec in self.inputs}
         # The specs nested as the observations are: the metadata's shapes, each key's shape
@@ -390,6 +484,27 @@ class TorchPolicy:
             )
         return self.action_scores(observations)
 
+    def example_batch(self, batch_size: int, *, seed: int = 0) -> dict[str, Any]:
+        """A batch of ``batch_size`` random observations the policy accepts, e.g. to time it.
+
+        Floats are small (uniform in [-0.05, 0.05], like CartPole's start states), categories
+        are drawn from their range, other integer keys (an image) from 0-255, in each key's
+        dtype and nested as the observations are. They are not observations of the env.
+        """
+        rng = np.random.default_rng(seed)
+
+        def values(spec: InputSpec) -> np.ndarray:
+            size, dtype = (batch_size, *spec.shape), np.dtype(spec.dtype)
+            if np.issubdtype(dtype, np.floating):
+                return rng.uniform(-0.05, 0.05, size=size).astype(dtype)
+            if dtype == np.bool_:
+                return rng.integers(0, 2, size=size).astype(dtype)
+            low = 0 if spec.low is None else np.asarray(spec.low)
+            high = min(255, np.iinfo(dtype).max) if spec.high is None else np.asarray(spec.high)
+            return rng.integers(low, high, size=size, endpoint=True).astype(dtype)
+
+        return tree.map_structure(values, self._expected)
+
     def __call__(self, observations: ObservationBatch) -> np.ndarray:
         """Greedy actions, one per row of the batch."""
         return self.action_scores(observations).argmax(axis=-1)
@@ -413,6 +528,51 @@ class TorchPolicy:
                 )
             batch[spec.path] = value[None]
         return int(self(tree.map_structure(lambda spec: batch[spec.path], self._expected))[0])
+
+
+def checked_env_id(policy: TorchPolicy, env_id: str | None = None) -> str:
+    """The env to play ``policy`` on: ``env_id``, or the env the policy was exported for;
+    registered in this process (a course env's module imported) and checked to give the
+    observations the policy takes, so that a wrong env is named before any episode starts.
+
+    Raises:
+        ValueError: If the policy records no env and none is given, the env is not
+            registered, or its observations are not the policy's (other keys, shapes, dtypes
+            or ranges).
+    """
+    chosen = env_id if env_id is not None else policy.env_id
+    if chosen is None:
+        raise ValueError(
+            "The policy records no env id (it was built by hand, not loaded with "
+            "load_policy). Fix: give the env to play it on."
+        )
+    space = _space_of(chosen)
+    if chosen == policy.env_id:
+        origin = "the env it was exported for"
+        fix = (
+            "the env changed since the policy was exported: export it again from a module "
+            "trained on the env as it is now"
+        )
+    else:
+        origin = f"not {policy.env_id!r}, the env it was exported for"
+        fix = f"play it on {policy.env_id!r}, the env it was trained on"
+    specs = _input_specs_or_none(space) if isinstance(space, gym.spaces.Dict) else None
+    if not isinstance(specs, dict) or tree.flatten(specs) != policy.inputs:
+        takes = [f"{spec.name}: {_expected(spec, batch=False)}" for spec in policy.inputs]
+        raise ValueError(
+            f"The env {chosen!r} ({origin}) does not give the observations the policy takes: "
+            f"its observation space is {space}; the policy takes {', '.join(takes)}. Fix: "
+            f"{fix}."
+        )
+    return chosen
+
+
+def _input_specs_or_none(space: gym.spaces.Dict) -> dict[str, Any] | str:
+    """:func:`_input_specs` of the space, or the reason it has none (a key no policy takes)."""
+    try:
+        return _input_specs(space)
+    except ValueError as error:
+        return str(error)
 
 
 # --- vetting a policy file before torch reads it ------------------------------------------
@@ -805,6 +965,16 @@ def _vetted_archive(path: Path, data: bytes) -> None:
     for record, reason in checks.items():
         if reason is not None:
             raise _refuse(path, f"{folder}/{record}", reason)
+    # evaluate hands the env id to gym.make, which imports the module of a "module:" prefix.
+    metadata = member_json("extra/metadata.json")
+    # A file without it is of an older format, which load_policy reports as such.
+    recorded = isinstance(metadata, dict) and "env_id" in metadata
+    if recorded and not _plain_env_id(env_id := metadata["env_id"]):
+        reason = (
+            f"names the env {str(env_id)[:80]!r}, not a plain Gymnasium id (gym.make would "
+            "import the module before its ':')"
+        )
+        raise _refuse(path, f"{folder}/extra/metadata.json", reason)
 
 
 _FORCE_WEIGHTS_ONLY = "TORCH_FORCE_WEIGHTS_ONLY_LOAD"
@@ -831,13 +1001,15 @@ def load_policy(path: str | Path) -> TorchPolicy:
     and Python source that ``torch.export.load`` runs, so a shared ``policy.pt`` could run any
     code. Only the members :func:`export_policy` writes are accepted, each checked for what it
     is (the pickle's opcodes walked without unpickling it, the program's strings read as
-    names, operators, sizes and guards); anything else is refused unread.
+    names, operators, sizes and guards, the env id a plain Gymnasium id, since ``gym.make``
+    imports the module of an id ``module:Name-v0``); anything else is refused unread.
 
     Raises:
         FileNotFoundError: If there is no such file.
         UnsafePolicyError: (a ValueError) If the file holds a member export_policy never
             writes, which could run code when loaded.
-        ValueError: If the file is not a course policy, is corrupt, or is of an older format.
+        ValueError: If the file is not a course policy, is corrupt, or is of an older format
+            (one without the env id included: export it again).
     """
     path = Path(path)
     if not path.is_file():
@@ -866,7 +1038,9 @@ def load_policy(path: str | Path) -> TorchPolicy:
             f"{metadata.get('format')!r}, expected {POLICY_FORMAT!r})."
         )
     # What TorchPolicy reads; files of older course versions lack some of it.
-    missing = [key for key in ("keys", "shapes", "scores", "inputs") if key not in metadata]
+    missing = [
+        key for key in ("env_id", "keys", "shapes", "scores", "inputs") if key not in metadata
+    ]
     if missing:
         raise ValueError(
             f"{path} is a course policy of an older format: its metadata lacks {missing}. "

@@ -32,6 +32,7 @@ import numpy as np
 from PIL import Image
 
 from course_utils.envs import MAX_EPISODE_STEPS
+from course_utils.files import written_whole
 
 if TYPE_CHECKING:
     from IPython.display import Image as IPythonImage
@@ -167,6 +168,10 @@ def save_gif(
     CartPole simulates 50 steps per second, so the default ``fps`` of 30 plays an episode at
     0.6 times real speed, easier to follow; for frames recorded with ``frame_every=k``, divide
     the rate you want by ``k``.
+
+    The file is written under a temporary name and moved onto ``path`` when complete, so a
+    failure halfway leaves the previous ``path`` intact (a full disk raises
+    :class:`course_utils.files.DiskFullError`).
     """
     if len(frames) == 0:
         raise ValueError(
@@ -210,16 +215,20 @@ def save_gif(
     durations_ms = _gif_durations_ms(total_ms, kept_count)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # imageio 2.38's pillow plugin (the v3 API) takes durations in milliseconds; the legacy
-    # v2 GIF writer took seconds, so the plugin is named rather than left to imageio to pick.
-    iio.imwrite(
-        path,
-        np.stack(small_frames),
-        plugin="pillow",
-        extension=".gif",
-        duration=durations_ms if len(durations_ms) > 1 else durations_ms[0],
-        loop=0,  # 0 = repeat forever
-    )
+    # Written under a temporary name and moved into place when complete: a failure halfway
+    # (a full disk, Ctrl-C) leaves the previous GIF as it was.
+    with written_whole(path) as temporary:
+        # imageio 2.38's pillow plugin (the v3 API) takes durations in milliseconds; the
+        # legacy v2 GIF writer took seconds, so the plugin is named rather than left to
+        # imageio to pick.
+        iio.imwrite(
+            temporary,
+            np.stack(small_frames),
+            plugin="pillow",
+            extension=".gif",
+            duration=durations_ms if len(durations_ms) > 1 else durations_ms[0],
+            loop=0,  # 0 = repeat forever
+        )
     return path
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import os
 import re
 import subprocess
@@ -13,13 +14,16 @@ from pathlib import Path
 import imageio.v3 as iio
 import pandas as pd
 import pytest
+import torch
 from helpers import exported_policy_file
 
 from course_utils import camera_env
 from course_utils.__main__ import build_parser, main
-from course_utils.deployment import load_policy
+from course_utils.deployment import export_policy, load_policy
+from course_utils.envs import ENV_ID
+from course_utils.evaluation import run_greedy_episodes
 from course_utils.settings import setting_docs, settings_from_args
-from course_utils.training import FAST_DQN, DQNSettings, default_settings
+from course_utils.training import FAST_DQN, DQNSettings, build_module, default_settings
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -78,6 +82,58 @@ def test_evaluate_does_not_import_ray(tmp_path):
     completed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert completed.returncode == 0, completed.stderr
     assert 1 <= float(MEAN_RETURN.search(completed.stdout).group(1)) <= 500
+
+
+@pytest.fixture(scope="module")
+def camera_policy(tmp_path_factory) -> Path:
+    """policy.pt of an untrained camera-env DQN module (built without Ray)."""
+    module = build_module(DQNSettings(env_id=camera_env.ENV_ID))
+    folder = tmp_path_factory.mktemp("camera")
+    return export_policy(module, folder / "policy.pt", env_id=camera_env.ENV_ID)
+
+
+def test_evaluate_plays_a_camera_policy_on_the_camera_env_without_ray(camera_policy):
+    """``evaluate`` plays the env the file records (before, the dict CartPole: "observations
+    lacks the key(s) ['camera', ...]"), Ray never imported; its mean is that of the same
+    episodes played here on the camera env."""
+    code = (
+        "import sys; sys.modules['ray'] = None; from course_utils.__main__ import main; "
+        f"sys.exit(main(['evaluate', '--policy', {str(camera_policy)!r}, '--episodes', '3']))"
+    )
+    completed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert completed.returncode == 0, completed.stderr
+    assert f"Playing {camera_policy} on {camera_env.ENV_ID}" in completed.stdout
+    played = run_greedy_episodes(
+        load_policy(camera_policy), episodes=3, seed=0, env_id=camera_env.ENV_ID
+    )
+    assert float(MEAN_RETURN.search(completed.stdout).group(1)) == round(played.mean_return, 1)
+
+
+def test_evaluate_on_an_env_of_other_observations_is_a_clear_error(camera_policy, capsys):
+    """``--env-id`` of an env whose observations are not the policy's exits 2 before any
+    episode, naming both envs."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", "--policy", str(camera_policy), "--env-id", ENV_ID])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"The env {ENV_ID!r} (not {camera_env.ENV_ID!r}, the env it was exported for)" in err
+    assert f"Fix: play it on {camera_env.ENV_ID!r}" in err
+
+
+def test_evaluate_of_a_policy_without_its_env_says_export_it_again(tmp_path, capsys):
+    """A policy.pt exported before the env id was recorded exits 2 with the fix."""
+    path = exported_policy_file(tmp_path)
+    with path.open("rb") as file:
+        program = torch.export.load(file)
+    metadata = dict(load_policy(path).metadata)
+    del metadata["env_id"]
+    with path.open("wb") as file:
+        torch.export.save(program, file, extra_files={"metadata.json": json.dumps(metadata)})
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", "--policy", str(path)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "its metadata lacks ['env_id']" in err and "Export it again" in err
 
 
 def test_missing_policy_is_a_clear_error(tmp_path, capsys):

@@ -1,9 +1,10 @@
 """Tests of course_utils.deployment and scripts/act_without_ray.py: the pure-PyTorch policy file
-(export, load, the checks of every observation), latency, and the deploy script that never
-imports Ray."""
+(export, load, the env it records, a write that fails halfway, the checks of every
+observation), latency, and the deploy script that never imports Ray, on the shipped agent."""
 
 from __future__ import annotations
 
+import errno
 import importlib.util
 import json
 import subprocess
@@ -20,18 +21,24 @@ from multimodal import CAMERA_SHAPE, multimodal_batch, multimodal_module, multim
 from ray.rllib.core.columns import Columns
 from ray.rllib.utils.torch_utils import convert_to_torch_tensor
 
+from course_utils import camera_env, pretrained
 from course_utils.deployment import (
     ObservationError,
+    checked_env_id,
     example_batch,
     export_policy,
     load_policy,
     measure_latency,
 )
-from course_utils.envs import dict_observation_space
-from course_utils.evaluation import module_q_values, takes_flat_observations
+from course_utils.envs import ENV_ID, REWARD_THRESHOLD, dict_observation_space
+from course_utils.evaluation import module_q_values, run_greedy_episodes, takes_flat_observations
+from course_utils.files import DiskFullError
+from course_utils.training import DQNSettings, build_module
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "act_without_ray.py"
 SHAPES = {"cart": [2], "pole": [2]}
+MULTIMODAL_ENV_ID = "MultiModalTest-v0"
+"""The id the multi-modal policies record: tests/multimodal.py's env, not registered."""
 
 
 def test_latency_is_timed_per_call_with_its_batch_size():
@@ -72,20 +79,26 @@ def test_exported_policy_acts_like_the_rllib_module(tmp_path, flatten):
     assert 0 < policy(observations).mean() < 1
 
 
-def test_policy_file_loads_and_acts_without_ray(tmp_path):
-    """A fresh interpreter in which importing Ray fails still loads and runs the policy."""
-    path = exported_policy_file(tmp_path)
+def test_the_shipped_policy_loads_and_acts_without_ray():
+    """A fresh interpreter in which importing Ray fails loads the shipped policy.pt and plays
+    agent.json's greedy episodes: the mean return agent.json records, at least 475."""
+    info = pretrained.info()
     output = run_without_ray(
         f"""
         from course_utils.deployment import load_policy
         from course_utils.evaluation import run_greedy_episodes
-        policy = load_policy({str(path)!r})
-        print(run_greedy_episodes(policy, episodes=2).mean_return)
+        policy = load_policy({str(pretrained.POLICY)!r})
+        print(policy.env_id)
+        greedy = run_greedy_episodes(
+            policy, episodes={info["greedy_episodes"]}, seed={info["greedy_seed"]}
+        )
+        print(greedy.mean_return)
         print(policy.act({{"cart": [0.0, 0.0], "pole": [0.01, 0.0]}}))
         """
     )
-    assert 1 <= float(output[0]) <= 500
-    assert output[1] in {"0", "1"}
+    assert output[0] == info["settings"]["env_id"] == ENV_ID
+    assert float(output[1]) == info["greedy_mean_return"] >= REWARD_THRESHOLD
+    assert output[2] in {"0", "1"}
 
 
 def test_missing_policy_file_says_how_to_make_one(tmp_path):
@@ -117,21 +130,119 @@ def test_truncated_policy_file_is_refused(tmp_path):
 
 
 def test_a_policy_file_of_an_older_format_is_refused_with_the_fix(tmp_path):
-    """Files exported before per-key dtypes (no "inputs") or before PPO policies (no "scores")
-    carry the same format tag; they are refused by name, with how to write a current one."""
+    """Files exported before per-key dtypes (no "inputs"), before PPO policies (no "scores")
+    or before the env id was recorded (no "env_id") carry the same format tag; they are
+    refused by name, with how to write a current one."""
     path = exported_policy_file(tmp_path)
     with path.open("rb") as file:
         program = torch.export.load(file)
     metadata = load_policy(path).metadata
-    for entry in ("inputs", "scores"):
+    for entry in ("inputs", "scores", "env_id"):
         old = tmp_path / f"without_{entry}.pt"
         old_metadata = {key: value for key, value in metadata.items() if key != entry}
         with old.open("wb") as file:
             torch.export.save(
                 program, file, extra_files={"metadata.json": json.dumps(old_metadata)}
             )
-        with pytest.raises(ValueError, match=rf"older format: its metadata lacks \['{entry}'\]"):
+        with pytest.raises(
+            ValueError, match=rf"older format: its metadata lacks \['{entry}'\]"
+        ) as e:
             load_policy(old)
+        assert "Export it again" in str(e.value)
+
+
+# --- the env the policy records -----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def camera_policy_file(tmp_path_factory) -> Path:
+    """policy.pt of an untrained camera-env DQN module (built without Ray), exported with
+    its env id."""
+    module = build_module(DQNSettings(env_id=camera_env.ENV_ID))
+    folder = tmp_path_factory.mktemp("camera")
+    return export_policy(module, folder / "policy.pt", env_id=camera_env.ENV_ID)
+
+
+def test_the_policy_records_its_env(camera_policy_file):
+    """The env id is in the file's metadata and on the loaded policy; that env gives the
+    policy's observations, and another env is refused naming both."""
+    policy = load_policy(camera_policy_file)
+    assert policy.env_id == policy.metadata["env_id"] == camera_env.ENV_ID
+    assert checked_env_id(policy) == camera_env.ENV_ID
+    with pytest.raises(ValueError) as raised:
+        checked_env_id(policy, ENV_ID)
+    message = str(raised.value)
+    for part in (f"The env {ENV_ID!r}", f"not {camera_env.ENV_ID!r}, the env it was exported"):
+        assert part in message, message
+    assert "observations['camera']: shape (32, 32, 1) of uint8" in message
+
+
+def test_the_env_is_found_from_the_space_of_a_course_env(tmp_path):
+    """Without env_id, the course env whose observation space was given is recorded."""
+    module = build_module(DQNSettings(env_id=camera_env.ENV_ID))
+    path = export_policy(
+        module, tmp_path / "policy.pt", observation_space=camera_env.camera_observation_space()
+    )
+    assert load_policy(path).env_id == camera_env.ENV_ID
+    assert load_policy(exported_policy_file(tmp_path)).env_id == ENV_ID
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        ({}, "needs the env the module was trained on"),
+        ({"observation_space": multimodal_space()}, "cannot tell which env"),
+        ({"env_id": "os:Anything-v0"}, "makes gym.make import that module"),
+        ({"env_id": "NoSuchEnv-v3"}, "is not a Gymnasium env registered in this process"),
+        (
+            {"env_id": camera_env.ENV_ID, "observation_space": dict_observation_space()},
+            "is not the observation space of 'CartPoleWithCamera-v1'",
+        ),
+    ],
+    ids=["none", "unknown-space", "module-prefix", "unregistered", "space-of-another-env"],
+)
+def test_an_env_that_cannot_be_recorded_is_refused(tmp_path, arguments, message):
+    """Nothing is written when the env is missing, unknown, would import a module, or
+    disagrees with the space."""
+    with pytest.raises(ValueError, match=message):
+        export_policy(dqn_module(flatten=False), tmp_path / "policy.pt", **arguments)
+    assert not list(tmp_path.iterdir())
+
+
+# --- a write that fails halfway -----------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("error", "raised"),
+    [
+        (RuntimeError("the writer crashed"), RuntimeError),
+        (OSError(errno.ENOSPC, "No space left on device"), DiskFullError),
+    ],
+    ids=["crash", "disk-full"],
+)
+def test_an_export_that_fails_halfway_leaves_the_previous_policy(
+    tmp_path, monkeypatch, error, raised
+):
+    """torch writes part of the archive, then fails: the previous policy.pt is still there,
+    byte for byte, and loads; no temporary file is left beside it."""
+    path = exported_policy_file(tmp_path)
+    previous = path.read_bytes()
+    real_save = torch.export.save
+
+    def save_then_fail(program, file, **kwargs):
+        real_save(program, file, **kwargs)
+        file.seek(0)
+        file.truncate(1000)  # Some of the bytes are on disk.
+        raise error
+
+    monkeypatch.setattr(torch.export, "save", save_then_fail)
+    with pytest.raises(raised) as caught:
+        exported_policy_file(tmp_path)
+    assert path.read_bytes() == previous
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["policy.pt"]
+    assert load_policy(path).env_id == ENV_ID
+    if raised is DiskFullError:
+        assert "The previous policy.pt is intact" in str(caught.value)
 
 
 def test_policy_names_missing_observation_keys(tmp_path):
@@ -234,7 +345,9 @@ def multimodal_policy(tmp_path_factory):
     """An exported multi-modal module and the module itself."""
     module = multimodal_module()
     folder = tmp_path_factory.mktemp("multimodal")
-    path = export_policy(module, folder / "policy.pt", observation_space=multimodal_space())
+    path = export_policy(
+        module, folder / "policy.pt", env_id=MULTIMODAL_ENV_ID, observation_space=multimodal_space()
+    )
     return module, load_policy(path)
 
 
@@ -430,7 +543,9 @@ def test_a_flattened_multimodal_baseline_exports_with_rllibs_flattening(tmp_path
     space = multimodal_space(shifted=False)
     module = multimodal_module(flatten=True, shifted=False)
     assert takes_flat_observations(module)
-    path = export_policy(module, tmp_path / "policy.pt", observation_space=space)
+    path = export_policy(
+        module, tmp_path / "policy.pt", env_id=MULTIMODAL_ENV_ID, observation_space=space
+    )
     policy = load_policy(path)
     observations = multimodal_batch(500, shifted=False)
     expected = module_q_values(module, observations, observation_space=space)
@@ -442,7 +557,12 @@ def test_a_flattened_multimodal_baseline_exports_with_rllibs_flattening(tmp_path
 def test_a_multimodal_policy_file_loads_and_acts_without_ray(multimodal_policy, tmp_path):
     """uint8, int and nested keys need no Ray either."""
     module, _ = multimodal_policy
-    path = export_policy(module, tmp_path / "policy.pt", observation_space=multimodal_space())
+    path = export_policy(
+        module,
+        tmp_path / "policy.pt",
+        env_id=MULTIMODAL_ENV_ID,
+        observation_space=multimodal_space(),
+    )
     output = run_without_ray(
         f"""
         import numpy as np
@@ -462,12 +582,16 @@ def test_a_multimodal_policy_file_loads_and_acts_without_ray(multimodal_policy, 
 # --- the deploy script ------------------------------------------------------------------------
 
 
-def test_the_deploy_script_never_imports_ray(tmp_path):
-    """Run as a program, in a fresh interpreter: it plays, times, refuses a wrong observation,
-    writes its JSON and exits 0; afterwards Ray is not in that process's sys.modules."""
-    policy = exported_policy_file(tmp_path)
+def test_the_deploy_script_never_imports_ray_and_reproduces_the_confirmation(tmp_path):
+    """Run as a program on the shipped policy.pt, in a fresh interpreter: it plays the
+    confirmation's episodes (agent.json's seeds) to agent.json's confirmed mean return, at
+    least 475, times, refuses a wrong observation, writes its JSON and exits 0; afterwards Ray
+    is not in that process's sys.modules."""
+    confirmed = pretrained.info()["confirmation"]
+    assert confirmed["last_seed"] - confirmed["first_seed"] + 1 == confirmed["episodes"] == 100
     report = tmp_path / "report.json"
-    argv = [str(SCRIPT), "--policy", str(policy), "--episodes", "2", "--calls", "10"]
+    argv = [str(SCRIPT), "--policy", str(pretrained.POLICY), "--calls", "10"]
+    argv += ["--episodes", str(confirmed["episodes"]), "--seed", str(confirmed["first_seed"])]
     argv += ["--batch-sizes", "1", "16", "--json", str(report)]
     code = textwrap.dedent(
         f"""
@@ -491,7 +615,30 @@ def test_the_deploy_script_never_imports_ray(tmp_path):
     assert "batch   16:" in out
     results = json.loads(report.read_text())
     assert [latency["batch_size"] for latency in results["latencies"]] == [1, 16]
-    assert results["ray_imported"] is False and 1 <= results["mean_return"] <= 500
+    assert results["ray_imported"] is False and results["env_id"] == ENV_ID
+    assert results["mean_return"] == confirmed["mean_return"] >= REWARD_THRESHOLD
+    assert confirmed["target"] == REWARD_THRESHOLD
+
+
+def test_the_deploy_script_plays_a_camera_policy_on_the_camera_env(
+    camera_policy_file, tmp_path, capsys
+):
+    """A policy of another env is played there (the mean return of the same episodes played
+    here on the camera env), timed with that env's dtypes (a uint8 image, which a float batch
+    would not pass) and shown a wrong observation of its own first key."""
+    report = tmp_path / "report.json"
+    argv = ["--policy", str(camera_policy_file), "--episodes", "2", "--calls", "2"]
+    status = load_script().main([*argv, "--batch-sizes", "1", "--json", str(report)])
+    assert status in (0, 1)  # 1: this test process may have imported Ray.
+    results = json.loads(report.read_text())
+    played = run_greedy_episodes(
+        load_policy(camera_policy_file), episodes=2, seed=0, env_id=camera_env.ENV_ID
+    )
+    assert results["env_id"] == camera_env.ENV_ID
+    assert results["mean_return"] == played.mean_return
+    assert "a wrong observation is refused: observation['camera'] is an array of shape " in (
+        capsys.readouterr().out
+    )
 
 
 def load_script():

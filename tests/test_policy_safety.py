@@ -34,7 +34,7 @@ from course_utils.deployment import (
     export_policy,
     load_policy,
 )
-from course_utils.envs import dict_observation_space
+from course_utils.envs import ENV_ID, dict_observation_space
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDER = "archive"
@@ -218,20 +218,25 @@ def torch_alone_runs(path: Path) -> None:
         pass
 
 
-def assert_refused(path: Path, member: str, marker: Path) -> None:
-    """load_policy, in this process and in a CLI evaluate, refuses the file unread."""
+def assert_refused(
+    path: Path, member: str, marker: Path, *, python_path: Path | None = None
+) -> None:
+    """load_policy, in this process and in a CLI evaluate (with ``python_path`` on the
+    module search path), refuses the file unread."""
     with pytest.raises(UnsafePolicyError) as raised:
         load_policy(path)
     message = str(raised.value)
     assert str(path) in message and member in message, message
     assert "not a policy file the course wrote" in message and "export_policy" in message
     assert not marker.exists(), "the payload ran inside load_policy"
+    env = None if python_path is None else {**os.environ, "PYTHONPATH": str(python_path)}
     result = subprocess.run(
         [sys.executable, "-m", "course_utils", "evaluate", "--policy", str(path)],
         capture_output=True,
         text=True,
         cwd=ROOT,
         timeout=300,
+        env=env,
     )
     assert result.returncode == 2, result.stdout + result.stderr
     assert str(path) in result.stderr and member in result.stderr, result.stderr
@@ -265,6 +270,33 @@ def test_python_planted_in_the_program_is_refused_before_it_runs(genuine, tmp_pa
     assert marker.exists(), "the planted source is not live: torch did not run it"
     marker.unlink()
     assert_refused(path, member, marker)
+
+
+def test_an_env_id_that_imports_a_module_is_refused_before_it_runs(genuine, tmp_path):
+    """The env id in the metadata goes to gym.make, which imports the module before a ':'
+    (gymnasium/envs/registration.py:494-497): planted as "evilmodule:CartPoleWithDict-v1",
+    it runs that module under gym.make alone (the plant is live), and never under
+    load_policy or the evaluate command."""
+    marker = tmp_path / "payload_ran"
+    modules = tmp_path / "modules"
+    modules.mkdir()
+    (modules / "evilmodule.py").write_text(f"open({str(marker)!r}, 'w').close()\n")
+    env_id = f"evilmodule:{ENV_ID}"
+    records = members(genuine)
+    member = f"{FOLDER}/extra/metadata.json"
+    edited_json(records, member, lambda document: document.update(env_id=env_id))
+    path = write_zip(tmp_path / "evil.pt", records)
+    subprocess.run(
+        [sys.executable, "-c", f"import gymnasium; gymnasium.make({env_id!r})"],
+        capture_output=True,
+        env={**os.environ, "PYTHONPATH": str(modules)},
+        timeout=300,
+    )
+    assert marker.exists(), "the planted env id is not live: gym.make did not import it"
+    marker.unlink()
+    assert_refused(path, member, marker, python_path=modules)
+    with pytest.raises(UnsafePolicyError, match="not a plain Gymnasium id"):
+        load_policy(path)
 
 
 def test_a_pickle_importing_a_name_it_computes_is_refused(tmp_path):
@@ -310,11 +342,14 @@ def test_a_non_zip_is_refused_naming_the_file(tmp_path):
 
 
 def test_genuine_policies_still_load_and_act(tmp_path):
-    """The shipped agent, a fresh DQN and a fresh PPO policy pass the vetting and act."""
+    """The shipped agent, a fresh DQN and a fresh PPO policy pass the vetting (their env id
+    included) and act."""
     observations = sampled_observations(50)
     ppo = export_policy(
         ppo_module(), tmp_path / "ppo.pt", observation_space=dict_observation_space()
     )
     for path in (pretrained.POLICY, exported_policy_file(tmp_path), ppo):
-        actions = load_policy(path)(observations)
+        policy = load_policy(path)
+        actions = policy(observations)
         assert actions.shape == (50,) and set(np.unique(actions)) <= {0, 1}
+        assert policy.env_id == ENV_ID

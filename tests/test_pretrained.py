@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import pickle
+import shutil
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -58,6 +61,62 @@ def test_shipped_agent_was_made_with_the_current_defaults():
     assert info["settings"]["seed"] == 0 and info["run"]["solved"]
     assert info["greedy_mean_return"] >= SOLVED
     assert "seed 0: solved after" in pretrained.summary()
+
+
+def test_agent_json_records_the_confirmation_with_the_settings_seeds():
+    """The confirmation agent.json records is the one training makes: confirm_episodes
+    episodes from seed + confirm_seed_offset, at least the target (test_deployment replays
+    it)."""
+    info = pretrained.info()
+    settings, confirmed = info["settings"], info["confirmation"]
+    first = settings["seed"] + settings["confirm_seed_offset"]
+    assert (confirmed["first_seed"], confirmed["episodes"]) == (first, 100)
+    assert confirmed["last_seed"] == first + confirmed["episodes"] - 1
+    assert confirmed["mean_return"] >= confirmed["target"] == SOLVED
+    assert f"{confirmed['mean_return']:.1f} over 100 fresh episodes" in pretrained.summary()
+
+
+def load_make_pretrained():
+    path = Path(__file__).resolve().parents[1] / "scripts" / "make_pretrained.py"
+    spec = importlib.util.spec_from_file_location("make_pretrained", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_an_agent_that_fails_the_confirmation_is_not_written(tmp_path, monkeypatch):
+    """make_pretrained.py --reexport with a bar above 500 (no agent can pass it) exports and
+    confirms the shipped module, then refuses with the numbers and writes nothing."""
+    script = load_make_pretrained()
+
+    class UnreachableBar(DQNSettings):
+        def target(self) -> float:
+            return 501.0
+
+    monkeypatch.setattr(script, "DQNSettings", UnreachableBar)
+    out = tmp_path / "pretrained"
+    shutil.copytree(pretrained.DIRECTORY, out, ignore=shutil.ignore_patterns("__*"))
+    before = {path: path.read_bytes() for path in out.rglob("*") if path.is_file()}
+    with pytest.raises(RuntimeError) as raised:
+        script.reexport(out)
+    message = str(raised.value)
+    assert "fails the confirmation: greedy mean return 500.0" in message, message
+    assert "100 episodes with reset seeds 20000-20099, below the target 501" in message
+    assert {path: path.read_bytes() for path in out.rglob("*") if path.is_file()} == before
+
+
+def test_reexport_refuses_an_agent_of_other_defaults(tmp_path):
+    """An agent.json whose settings differ from today's defaults is not the default run: the
+    re-export refuses before it exports anything."""
+    script = load_make_pretrained()
+    out = tmp_path / "pretrained"
+    shutil.copytree(pretrained.DIRECTORY, out, ignore=shutil.ignore_patterns("__*"))
+    info = json.loads((out / "agent.json").read_text())
+    info["settings"]["lr"] = 0.5
+    (out / "agent.json").write_text(json.dumps(info))
+    with pytest.raises(RuntimeError, match=r"defaults changed .*\['lr'\].*Train it again"):
+        script.reexport(out)
+    assert json.loads((out / "agent.json").read_text()) == info
 
 
 def test_shipped_checkpoint_leaves_the_replay_buffer_out():

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import re
+from pathlib import Path
 
 import gymnasium as gym
 import imageio.v3 as iio
@@ -12,7 +14,9 @@ import pytest
 from helpers import balancing_policy
 from PIL import Image, ImageSequence
 
+from course_utils import rendering
 from course_utils.envs import ENV_ID, MAX_EPISODE_STEPS, CartPoleWithDict
+from course_utils.files import DiskFullError
 from course_utils.rendering import (
     Episode,
     random_policy,
@@ -231,6 +235,38 @@ def test_save_gif_creates_parent_directories(tmp_path):
 
     assert path == tmp_path / "a" / "b" / "tiny.gif"
     assert path.is_file()
+
+
+@pytest.mark.parametrize(
+    ("error", "raised"),
+    [
+        (RuntimeError("the writer crashed"), RuntimeError),
+        (OSError(errno.ENOSPC, "No space left on device"), DiskFullError),
+    ],
+    ids=["crash", "disk-full"],
+)
+def test_a_gif_write_that_fails_halfway_leaves_the_previous_gif(
+    tmp_path, monkeypatch, error, raised
+):
+    """The writer writes half a GIF, then fails: the previous GIF is still there, byte for
+    byte, and no temporary file is left beside it (a full disk says the previous is intact)."""
+    path = save_gif(distinct_frames(3), tmp_path / "agent.gif")
+    previous = path.read_bytes()
+    real_imwrite = iio.imwrite
+
+    def imwrite_then_fail(target, *args, **kwargs):
+        real_imwrite(target, *args, **kwargs)
+        data = Path(target).read_bytes()
+        Path(target).write_bytes(data[: len(data) // 2])
+        raise error
+
+    monkeypatch.setattr(rendering.iio, "imwrite", imwrite_then_fail)
+    with pytest.raises(raised) as caught:
+        save_gif(distinct_frames(8), path)
+    assert path.read_bytes() == previous
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["agent.gif"]
+    if raised is DiskFullError:
+        assert "The previous agent.gif is intact" in str(caught.value)
 
 
 def test_single_frame_gif(tmp_path):

@@ -3,8 +3,11 @@
 Notebook 04 continues with this agent when the learner's own run did not solve the dict
 CartPole (fast mode never does) or was skipped, so the rest of the notebook still has a
 trained agent to evaluate, restore, export and watch: :data:`POLICY`, :data:`CHECKPOINT` and
-:data:`INFO`, which ``scripts/make_pretrained.py`` makes. ``tests/test_pretrained.py`` checks
-that the policy solves and that the checkpoint restores to the same actions. This module
+:data:`INFO`, which ``scripts/make_pretrained.py`` makes. The agent is confirmed as a solve is:
+its greedy mean return over 100 fresh episodes (reset seeds 20,000-20,099, used neither in
+training nor in its evaluations) reaches 475; ``agent.json`` records it.
+``tests/test_pretrained.py`` checks that the policy solves and that the checkpoint restores to
+the same actions; ``tests/test_deployment.py`` reproduces the confirmation. This module
 imports neither Ray nor torch (so it cannot import the replay state's key from
 :mod:`course_utils.dqn`: the script that leaves it out does).
 """
@@ -30,8 +33,9 @@ filled; ``agent.json``'s ``checkpoint_leaves_out`` names the state left out): it
 trained and would train on from an empty buffer, as RLlib's own DQN always does."""
 
 INFO = DIRECTORY / "agent.json"
-"""What the shipped agent is: settings, how the run ended, the versions and command that
-made it."""
+"""What the shipped agent is: settings, how the run ended, its greedy mean return and its
+confirmation (``confirmation``: mean return, episodes, first and last reset seed, target), the
+versions and command that made it."""
 
 
 def info() -> dict[str, Any]:
@@ -51,9 +55,9 @@ def info() -> dict[str, Any]:
 def summary() -> str:
     """One line on the shipped agent, e.g. for notebook 04's fallback message."""
     details = info()
-    run = details["run"]
+    run, confirmed = details["run"], details["confirmation"]
     return (
         f"DQN with the course's default settings, seed {details['settings']['seed']}: solved "
         f"after {run['env_steps']:,} env steps, greedy mean return "
-        f"{details['greedy_mean_return']:.1f} over {details['greedy_episodes']} episodes"
+        f"{confirmed['mean_return']:.1f} over {confirmed['episodes']} fresh episodes"
     )
