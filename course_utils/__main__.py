@@ -1,12 +1,14 @@
 """The course's command line: ``python -m course_utils train|tune|evaluate|doctor|lab|test``.
 
 - ``train --out DIR``: trains with the course defaults and writes ``DIR/settings.json``,
-  ``DIR/checkpoint/``, ``DIR/history.csv``, ``DIR/policy.pt``, ``DIR/learning_curve.png`` and
-  ``DIR/agent.gif``; every ``DQNSettings`` field is an option (``--lr 3e-4``,
-  ``--no-dueling``; see ``--help``). Ctrl-C or SIGTERM ends training after the current
-  iteration and still writes everything. ``--address HOST:PORT`` (or ``RAY_ADDRESS``) trains
-  on that Ray cluster instead of a new local Ray. A folder that already holds a run is
-  refused unless ``--overwrite`` (which removes that run's files first).
+  ``DIR/checkpoint/`` (the last state), ``DIR/history.csv``, ``DIR/best_module/`` and
+  ``DIR/policy.pt`` (the best network: the confirmed one of a solved run, else the best
+  greedy evaluation's), ``DIR/learning_curve.png`` and ``DIR/agent.gif``, each written
+  whole; every ``DQNSettings`` field is an option (``--lr 3e-4``, ``--no-dueling``; see
+  ``--help``). Ctrl-C or SIGTERM ends training after the current iteration and still writes
+  everything. ``--address HOST:PORT`` (or ``RAY_ADDRESS``) trains on that Ray cluster
+  instead of a new local Ray. A folder that already holds a run is refused unless
+  ``--overwrite`` (which removes that run's files first).
 - ``train --resume DIR``: continues that run from its checkpoint (env-step counter and replay
   buffer included) with its settings; its ``history.csv`` goes on.
 
@@ -43,8 +45,9 @@ if TYPE_CHECKING:
 FINAL_EVAL_SEED = 0
 """Seed of the first episode of the final evaluation (``evaluate``'s default too)."""
 
-FINAL_EVAL_EPISODES = 20
-"""Episodes of the final evaluation: CartPole-v1's "solved" is a mean over this many."""
+FINAL_EVAL_EPISODES = 100
+"""Episodes of the final evaluation: Gymnasium's CartPole-v1 is solved by a mean of at least
+475 over 100 consecutive episodes."""
 
 RUN_MARKERS = ("settings.json", "checkpoint")
 """What makes a folder hold a run (``run.SETTINGS_FILE``, ``training.CHECKPOINT_DIR``):
@@ -53,6 +56,7 @@ RUN_MARKERS = ("settings.json", "checkpoint")
 RUN_FILES = (
     *RUN_MARKERS,
     "history.csv",
+    "best_module",
     "policy.pt",
     "learning_curve.png",
     "agent.gif",
@@ -239,12 +243,12 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
 
     from course_utils import training
     from course_utils.deployment import export_policy, load_policy
-    from course_utils.envs import observation_space
     from course_utils.evaluation import run_greedy_episodes
+    from course_utils.files import written_whole
     from course_utils.plotting import plot_learning_curve
     from course_utils.ray_session import ray_session
     from course_utils.rendering import record_episode, save_gif
-    from course_utils.run import SETTINGS_FILE, summary_line
+    from course_utils.run import SETTINGS_FILE, hold_signals, summary_line
     from course_utils.settings import FAST_ENV_VAR, setting_values, settings_from_args
 
     if args.fast:
@@ -272,15 +276,17 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         else:
             result = training.train(settings, out_dir=out, progress=not args.quiet)
         settings = result.settings
-        policy_path = export_policy(
-            result.algo.get_module(),
-            out / "policy.pt",
-            observation_space=observation_space(settings.env_id),
-        )
+        with hold_signals():  # A Ctrl-C now waits until policy.pt is whole.
+            # policy.pt is the best network: its weights (best_module/, which this run
+            # wrote) loaded into the module, which is the last network otherwise.
+            module = result.algo.get_module()
+            if result.best_module is not None:
+                module.restore_from_path(result.best_module)
+            policy_path = export_policy(module, out / "policy.pt", env_id=settings.env_id)
         result.algo.stop()
-    plot_learning_curve(result.history, target=settings.target()).savefig(
-        out / "learning_curve.png", dpi=100
-    )
+    figure = plot_learning_curve(result.history, target=settings.target())
+    with written_whole(out / "learning_curve.png") as temporary:
+        figure.savefig(temporary, dpi=100)
     policy = load_policy(policy_path)
     env = gym.make(settings.env_id, render_mode="rgb_array")
     episode = record_episode(env, policy.act, seed=FINAL_EVAL_SEED)
@@ -291,9 +297,10 @@ def command_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     )
     if args.quiet:  # Otherwise train() has printed this line under its progress bar.
         print(summary_line(result))
+    which = "the confirmed network" if result.solved else "the best greedy evaluation's network"
     print(
-        f"Wrote {out}/: settings.json, checkpoint/, history.csv, policy.pt, learning_curve.png, "
-        "agent.gif"
+        f"Wrote {out}/: settings.json, checkpoint/ (the last state, for --resume), history.csv, "
+        f"best_module/ and policy.pt ({which}), learning_curve.png, agent.gif"
     )
     print_evaluation(evaluation)
     return 0
@@ -478,8 +485,12 @@ def main(argv: list[str] | None = None) -> int:
         "lab": command_lab,
         "test": command_test,
     }
+    from course_utils.files import DiskFullError
+
     try:
         return commands[args.command](args)
+    except DiskFullError as error:  # What is intact and what to do: the message says it.
+        parser.exit(1, f"error: {error.strerror}\n")
     except (FileNotFoundError, ValueError) as error:
         parser.exit(2, f"error: {error}\n")
 

@@ -12,16 +12,18 @@ import sys
 from pathlib import Path
 
 import imageio.v3 as iio
+import numpy as np
 import pandas as pd
 import pytest
 import torch
-from helpers import exported_policy_file
+from helpers import exported_policy_file, sampled_observations
+from ray.rllib.core.rl_module.rl_module import RLModule
 
 from course_utils import camera_env
 from course_utils.__main__ import build_parser, main
 from course_utils.deployment import export_policy, load_policy
 from course_utils.envs import ENV_ID
-from course_utils.evaluation import run_greedy_episodes
+from course_utils.evaluation import module_q_values, run_greedy_episodes
 from course_utils.settings import setting_docs, settings_from_args
 from course_utils.training import FAST_DQN, DQNSettings, build_module, default_settings
 
@@ -59,11 +61,24 @@ def test_train_writes_the_five_artifacts(trained_run):
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     gif = iio.imread(out / "agent.gif", index=None)
     assert gif.ndim == 4 and gif.shape[-1] in (3, 4) and len(gif) >= 2
-    assert "Greedy evaluation over 20 episodes" in stdout
+    assert "Greedy evaluation over 100 episodes" in stdout
+
+
+def test_train_ships_the_best_network_and_keeps_the_last_state(trained_run):
+    """policy.pt is the network of best_module/ (the confirmed one if this fast run solved,
+    else the best greedy evaluation's), and the output says which network it is."""
+    out, stdout = trained_run
+    best = RLModule.from_checkpoint(str(out / "best_module"))
+    observations = sampled_observations(64, seed=5)
+    shipped = load_policy(out / "policy.pt").q_values(observations)
+    assert np.allclose(shipped, module_q_values(best, observations), atol=1e-6)
+    which = "the confirmed network" if " solved " in stdout else "the best greedy evaluation's"
+    assert f"policy.pt ({which}" in stdout
+    assert "checkpoint/ (the last state, for --resume)" in stdout
 
 
 def test_evaluate_agrees_with_train_final_evaluation(trained_run):
-    """``evaluate`` on train's policy.pt, same seed and 20 episodes, prints the same mean."""
+    """``evaluate`` on train's policy.pt, same seed and 100 episodes, prints the same mean."""
     out, train_stdout = trained_run
     completed = run_cli("evaluate", "--policy", str(out / "policy.pt"))
     assert completed.returncode == 0, completed.stderr
