@@ -151,7 +151,9 @@ def ray_session(
 
     A new local Ray listens on 127.0.0.1 only (:func:`loopback_only`), so that no other machine
     on the network can reach it. The algorithms built in the block leave nothing in
-    ``~/ray_results`` (:func:`algorithm_logdirs_removed`).
+    ``~/ray_results`` (:func:`algorithm_logdirs_removed`), and a new local Ray's session folder
+    (``/tmp/ray/session_<time>``, its logs and sockets, about 200 kB) is removed after its
+    shutdown (:func:`remove_session_folder`).
 
     Raises:
         ValueError: If ``num_cpus`` is below 1.
@@ -188,7 +190,24 @@ def ray_session(
                     logging_level=logging.WARNING,
                     log_to_driver=False,
                 )
+        # The session folder of the Ray started here (a cluster's is the cluster's to keep).
+        session = None if address else Path(ray._private.worker._global_node.get_session_dir_path())
         try:
             yield ray.cluster_resources()
         finally:
             ray.shutdown()
+            if session is not None:
+                remove_session_folder(session)
+
+
+def remove_session_folder(session: Path) -> None:
+    """Removes a stopped local Ray's session folder, and Ray's ``session_latest`` link to it.
+
+    Ray keeps every session's folder in its temp folder (``/tmp/ray``) for good: hundreds pile
+    up over a course's runs and tests. Only this session's folder goes; Ray's
+    ``ray_current_cluster`` and other sessions stay.
+    """
+    shutil.rmtree(session, ignore_errors=True)
+    latest = session.parent / "session_latest"
+    if latest.is_symlink() and Path(os.readlink(latest)).name == session.name:
+        latest.unlink(missing_ok=True)

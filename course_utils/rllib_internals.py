@@ -175,6 +175,14 @@ PRIVATE_NAMES: tuple[PrivateName, ...] = (
         "Pointed at a temporary folder in a session, so that an Algorithm built outside Tune "
         "leaves no empty ~/ray_results/<timestamp> folder behind.",
     ),
+    PrivateName(
+        "_global_node",
+        "ray._private.worker (module attribute: the node this driver started)",
+        "ray/_private/worker.py:1404",
+        "course_utils/ray_session.py",
+        "Its get_session_dir_path() names the session folder of the local Ray a session "
+        "started, removed after the shutdown (Ray keeps every session's folder for good).",
+    ),
 )
 """Every private RLlib or Ray name the course uses, read in RLlib :data:`READ_IN`."""
 

@@ -445,3 +445,14 @@ def test_rllib_notices_are_dropped_but_other_warnings_stay(caplog):
             logger.warning("a real problem")
     messages = [record.getMessage() for record in caplog.records]
     assert messages == ["a real problem"] * len(NOTICES_RLLIB_ALWAYS_PRINTS)
+
+
+def test_a_local_session_removes_its_session_folder():
+    """The session folder of the Ray a session started is gone after the block (Ray would keep
+    it for good), and Ray's session_latest link does not point at it."""
+    with ray_session(num_cpus=1):
+        session = Path(ray._private.worker._global_node.get_session_dir_path())
+        assert session.is_dir()
+    assert not session.exists()
+    latest = session.parent / "session_latest"
+    assert not (latest.is_symlink() and Path(os.readlink(latest)).name == session.name)
