@@ -164,7 +164,7 @@ def test_fast_sweep_on_the_command_line_writes_only_where_asked(tmp_path):
         assert EVAL_RETURN in pd.read_csv(trial / "progress.csv").columns
         assert any(trial.glob("checkpoint_*/learner_group/learner/rl_module/default_policy"))
     assert "Best trial: lr=" in completed.stdout
-    assert "Greedy evaluation over 20 episodes" in completed.stdout
+    assert "Greedy evaluation over 100 episodes" in completed.stdout
 
     assert not (home / "ray_results").exists(), tree(home / "ray_results")
     assert tree(home) <= {".ray", ".ray/auth_token"}, "only Ray's token may appear in HOME"
