@@ -310,7 +310,10 @@ def load_trial_module(result: tune.Result) -> RLModule:
 
     ``RLModule.from_checkpoint`` on the module's folder rebuilds it with the course's
     catalog and loads the weights. (Building an ``Algorithm`` outside Tune, as
-    ``Algorithm.from_checkpoint`` does, also makes a log folder in ``~/ray_results``.)
+    ``Algorithm.from_checkpoint`` does, also makes an empty log folder: inside a
+    ``ray_session()`` in a temporary folder removed with the session, see
+    :func:`~course_utils.ray_session.algorithm_logdirs_removed`; outside one in
+    ``~/ray_results``.)
     """
     quiet_rllib_notices()
     return RLModule.from_checkpoint(module_checkpoint_path(result))
