@@ -367,7 +367,7 @@ def command_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
             max_concurrent_trials=args.max_concurrent_trials,
             quiet=args.quiet,
         )
-    table = tuning.results_table(grid, setting, target=settings.target())
+    table = tuning.results_table(grid, setting, settings)
     table.to_csv(out / "results.csv", index=False)
     print(table.to_string(index=False))
     best = grid.get_best_result()

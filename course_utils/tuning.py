@@ -16,12 +16,13 @@ Example:
     >>> config = grid_config(settings, setting="lr", values=[5e-4, 2.3e-3], seeds=[0, 1])
     >>> with ray_session():  # doctest: +SKIP
     ...     grid = run_sweep(config, settings=settings, storage_path="runs/sweep")
-    >>> results_table(grid, "lr")  # doctest: +SKIP
+    >>> results_table(grid, "lr", settings)  # doctest: +SKIP
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -45,9 +46,9 @@ from ray.rllib.utils.metrics import (
     NUM_ENV_STEPS_SAMPLED_LIFETIME,
 )
 
-from course_utils.envs import reward_threshold
+from course_utils.evaluation import evaluate_module
 from course_utils.ray_session import quiet_rllib_notices
-from course_utils.settings import fast_mode
+from course_utils.settings import RunSettings, fast_mode
 from course_utils.training import (
     DQN_CONFIG,
     DQNSettings,
@@ -249,21 +250,34 @@ def trial_history(result: tune.Result) -> pd.DataFrame:
     )
 
 
-def results_table(
-    grid: tune.ResultGrid, setting: str, *, target: float | None = None
-) -> pd.DataFrame:
-    """One row per trial, sorted by the setting and the seed.
+def results_table(grid: tune.ResultGrid, setting: str, settings: RunSettings) -> pd.DataFrame:
+    """One row per trial, sorted by the setting and the seed, each trial judged as the course's
+    loop judges a run.
 
-    Columns: the setting's value, ``seed``, ``iterations``, ``env_steps``, ``eval_return``
-    (the last greedy evaluation, Tune's measure), ``best_eval_return``, ``solved`` (the last
-    evaluation reached ``target``; None: the trial env's ``reward_threshold``) and ``time_s``
-    (the trial's training time).
+    Tune stops a trial at its first RLlib evaluation at ``settings.target()``
+    (``reached_target``); that is a first crossing, so the table then confirms it as the
+    loop would: the trial's last network plays ``settings.confirm_episodes`` fresh greedy
+    episodes (reset seeds ``seed + settings.confirm_seed_offset + i``), and the trial is
+    ``solved`` only if their mean (``confirmed_return``) reaches the target too. Unlike the
+    loop, Tune does not train a trial on whose confirmation falls short. The other columns:
+    the setting's value, ``seed``, ``iterations``, ``env_steps``, ``eval_return`` (RLlib's
+    last greedy evaluation, Tune's measure), ``best_eval_return`` and ``time_s`` (the
+    trial's training time).
     """
+    target = settings.target()
     rows = []
     for result in grid:
         history = trial_history(result)
         last = history.iloc[-1]
-        solved_at = reward_threshold(result.config["env"]) if target is None else target
+        reached = bool(last["eval_return_mean"] >= target)
+        confirmed = math.nan
+        if reached:
+            confirmed = evaluate_module(
+                load_trial_module(result),
+                episodes=settings.confirm_episodes,
+                seed=result.config["seed"] + settings.confirm_seed_offset,
+                env_id=result.config["env"],
+            ).mean_return
         rows.append(
             {
                 setting: result.config[_config_key(setting)],
@@ -272,7 +286,9 @@ def results_table(
                 "env_steps": int(last["env_steps"]),
                 "eval_return": float(last["eval_return_mean"]),
                 "best_eval_return": float(history["eval_return_mean"].max()),
-                "solved": bool(last["eval_return_mean"] >= solved_at),
+                "reached_target": reached,
+                "confirmed_return": confirmed,
+                "solved": bool(confirmed >= target),
                 "time_s": round(float(last["time_s"]), 1),
             }
         )

@@ -3,6 +3,8 @@ line that writes where it is asked to and nowhere else."""
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 import subprocess
 import sys
@@ -14,6 +16,7 @@ import pandas as pd
 import pytest
 from ray import tune
 
+from course_utils import tuning
 from course_utils.dqn import CourseDQN
 from course_utils.envs import ENV_ID, REWARD_THRESHOLD
 from course_utils.settings import FAST_BUDGET
@@ -62,20 +65,44 @@ def test_the_tuner_stops_at_the_budget_or_the_envs_reward_threshold(monkeypatch,
     assert stop == {ENV_STEPS: SETTINGS.max_env_steps, EVAL_RETURN: REWARD_THRESHOLD}
 
 
-def test_results_table_judges_trials_by_the_envs_reward_threshold():
-    """A trial is solved when its last greedy evaluation reaches the threshold of the env it
-    trained on (or the target given)."""
+def test_results_table_solves_only_confirmed_trials(monkeypatch):
+    """A trial whose last RLlib evaluation reached the env's threshold is confirmed on
+    confirm_episodes fresh episodes of its own seed, as the course's loop does; it is solved
+    only if that mean reaches the threshold too. A trial short of it plays no confirmation."""
 
-    def trial(lr: float, last_return: float) -> SimpleNamespace:
+    def trial(lr: float, seed: int, last_return: float) -> SimpleNamespace:
         metrics = {"training_iteration": [1], ENV_STEPS: [500], "time_total_s": [1.0]}
         return SimpleNamespace(
-            config={"lr": lr, "seed": 0, "env": ENV_ID},
+            config={"lr": lr, "seed": seed, "env": ENV_ID},
             metrics_dataframe=pd.DataFrame(metrics | {EVAL_RETURN: [last_return]}),
+            module=f"module {lr}",
         )
 
-    grid = [trial(1e-3, REWARD_THRESHOLD), trial(2e-3, REWARD_THRESHOLD - 1)]
-    assert results_table(grid, "lr")["solved"].tolist() == [True, False]
-    assert results_table(grid, "lr", target=10.0)["solved"].tolist() == [True, True]
+    confirmations = {"module 0.001": 480.0, "module 0.002": 470.0, "module 0.003": 12.0}
+    played = []
+
+    def confirm(module, *, episodes, seed, env_id):
+        played.append((module, episodes, seed, env_id))
+        return SimpleNamespace(mean_return=confirmations[module])
+
+    monkeypatch.setattr(tuning, "load_trial_module", lambda result: result.module)
+    monkeypatch.setattr(tuning, "evaluate_module", confirm)
+    grid = [
+        trial(1e-3, 1, REWARD_THRESHOLD),
+        trial(2e-3, 1, REWARD_THRESHOLD + 5),
+        trial(3e-3, 1, REWARD_THRESHOLD - 1),
+    ]
+    table = results_table(grid, "lr", SETTINGS)
+    assert table["reached_target"].tolist() == [True, True, False]
+    assert table["solved"].tolist() == [True, False, False]
+    assert table["confirmed_return"].tolist()[:2] == [480.0, 470.0]
+    assert math.isnan(table["confirmed_return"].iloc[2])
+    assert played == [
+        ("module 0.001", SETTINGS.confirm_episodes, 1 + SETTINGS.confirm_seed_offset, ENV_ID),
+        ("module 0.002", SETTINGS.confirm_episodes, 1 + SETTINGS.confirm_seed_offset, ENV_ID),
+    ]
+    lower = dataclasses.replace(SETTINGS, target_return=10.0)
+    assert results_table(grid, "lr", lower)["reached_target"].all()
 
 
 def test_base_config_evaluates_greedily_at_the_course_cadence_and_seeds_replay():
