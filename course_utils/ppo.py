@@ -52,7 +52,9 @@ class PPOSettings(RunSettings):
     (2026-12-15), in env steps until a greedy evaluation of 20 episodes reaches CartPole's
     reward threshold: all five solved, within 8,018 to 14,033 env steps. RLlib's tuned values
     as they are (4,000 steps per iteration, lambda 1.0, clip 0.3) with the same encoder
-    solved all five too, within 12,011 to 20,016.
+    solved all five too, within 12,011 to 20,016. With the confirmation on 100 fresh episodes
+    that a solve now needs, the defaults solve seeds 0-9 within 10,015 to 46,082 env steps
+    (benchmarks/results.json, 2026-12-19, another 2-core machine).
     """
 
     # --- Model ---------------------------------------------------------------------------

@@ -70,7 +70,9 @@ class DQNSettings(RunSettings):
     Zoo's: a high learning rate, 32 replays per sampled transition in minibatches of 64, the
     target network synced after each round of updates, epsilon to 0.04 over 8,000 steps, no
     prioritised replay), the sweep changed the network and n-step; where a field's reason
-    cites a measurement, it is from that sweep.
+    cites a measurement, it is from that sweep. With the confirmation on 100 fresh episodes
+    that a solve now needs, the defaults solve seeds 0-9 within 3,081 to 34,021 env steps
+    (``benchmarks/results.json``, 2026-12-19, another 2-core machine).
     """
 
     # --- Model ---------------------------------------------------------------------------
