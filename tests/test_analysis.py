@@ -170,17 +170,23 @@ def test_area_of_another_column_and_its_errors():
 # --- the committed benchmark ------------------------------------------------------------------
 
 
-def test_committed_benchmark_has_curves_of_both_models_for_seeds_0_to_4():
+def test_committed_benchmark_has_curves_of_both_models_for_seeds_0_to_9():
+    """Notebook 05 compares the two models over these records: ten seeds each, every curve
+    ending at its record's env steps, and a record solved exactly when its last evaluation
+    and the confirmation after it reached the threshold (the confirmed mean is kept)."""
     benchmark = load_benchmark(COMMITTED_BENCHMARK)
     for config in ("dict", "flat"):
         runs = benchmark.runs(config)
-        assert list(runs.index) == [0, 1, 2, 3, 4]
+        assert list(runs.index) == list(range(10))
         for (seed, record), history in zip(
             runs.iterrows(), benchmark.histories(config), strict=True
         ):
             assert history["env_steps"].iloc[-1] == record["env_steps"], (config, seed)
             last_eval = history["eval_return_mean"].dropna().iloc[-1]
-            assert (last_eval >= REWARD_THRESHOLD) == record["solved"], (config, seed)
+            confirmed = history["confirm_return_mean"].iloc[-1]
+            solved = last_eval >= REWARD_THRESHOLD and confirmed >= REWARD_THRESHOLD
+            assert solved == record["solved"], (config, seed)
+            assert record["confirmed_return"] == round(confirmed, 1), (config, seed)
         session = benchmark.session_of(config)
         assert {"date", "command", "machine", "versions", "code", "note"} <= set(session)
 
