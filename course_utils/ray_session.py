@@ -6,7 +6,6 @@ Every notebook that trains (00, 04 to 08), the command line, the doctor, the ben
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 import shutil
@@ -68,10 +67,6 @@ LOOPBACK_VARIABLE = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 """Ray 2.61's switch for multi-node clusters (``ray._private.ray_constants``): on by default on
 Linux, off on macOS and Windows. Off ("0"), Ray gives a new local node the address 127.0.0.1,
 and every server of the node then listens on the loopback interface only."""
-
-
-LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
-"""Hosts of a cluster address on this machine: a driver joining it listens on loopback too."""
 
 
 @contextmanager
@@ -155,8 +150,8 @@ def ray_session(
     install.
 
     A new local Ray listens on 127.0.0.1 only (:func:`loopback_only`), so that no other machine
-    on the network can reach it; so does this driver when it joins a cluster at a loopback
-    address. The algorithms built in the block leave nothing in
+    on the network can reach it. A driver that joins a cluster by address keeps Ray's default:
+    its own server listens on every interface. The algorithms built in the block leave nothing in
     ``~/ray_results`` (:func:`algorithm_logdirs_removed`), and a new local Ray's session folder
     (``/tmp/ray/session_<time>``, its logs and sockets, about 200 kB) is removed after its
     shutdown (:func:`remove_session_folder`).
@@ -183,11 +178,7 @@ def ray_session(
         address = None
     with algorithm_logdirs_removed():
         if address:
-            # A head on this machine: this driver's own servers need not be reachable from
-            # elsewhere either (one on another machine must be, for the head to call it).
-            joins_here = address.rsplit(":", 1)[0].strip("[]") in LOOPBACK_HOSTS
-            with loopback_only() if joins_here else contextlib.nullcontext():
-                ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
+            ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
         else:
             with loopback_only():
                 ray.init(

@@ -394,21 +394,6 @@ def test_ray_address_env_joins_that_cluster(
     assert "num_cpus" not in kwargs and "object_store_memory" not in kwargs
 
 
-def test_a_driver_joining_a_cluster_on_this_machine_listens_on_loopback_only(
-    external_cluster: ExternalCluster,
-) -> None:
-    """Joining a head at 127.0.0.1, this driver's own servers listen on loopback too (Ray's
-    default would be every interface)."""
-    driver = psutil.Process()
-    before = _listening({driver})
-    with ray_session(address=external_cluster.address):
-        sockets = _listening({driver}) - before
-    assert sockets, "the driver should run a server of its own"
-    exposed = sorted(f"{ip}:{port}" for _, ip, port in sockets if not _is_loopback(ip))
-    assert not exposed, f"the driver listens beyond loopback: {exposed}"
-    _assert_cluster_alive(external_cluster)
-
-
 def test_address_argument_wins_over_ray_address(
     monkeypatch: pytest.MonkeyPatch, external_cluster: ExternalCluster
 ) -> None:
