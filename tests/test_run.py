@@ -255,6 +255,10 @@ HELD_SAVE = textwrap.dedent(
     import test_run
     from course_utils import run
 
+    # As in a terminal or a notebook: Python's own Ctrl-C handler (a shell that starts the
+    # tests in the background hands its children SIGINT ignored).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
     run.evaluate_module = lambda module, **kwargs: SimpleNamespace(mean_return=30.0)
     out = Path(sys.argv[1])
 
