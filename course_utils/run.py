@@ -148,6 +148,28 @@ class StopRequest:
         return self.signal_name is not None
 
 
+WATCHED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+"""Ctrl-C (and Jupyter's interrupt button) and the polite kill: what a learner stops a run with."""
+
+
+@contextlib.contextmanager
+def _signals_handled_by(handler: Callable[[int, FrameType | None], None]) -> Iterator[None]:
+    """Gives :data:`WATCHED_SIGNALS` to ``handler`` for the block, then the previous handlers
+    back. Outside the main thread (where Python cannot set handlers, e.g. in a Tune trial)
+    nothing is installed."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {signum: signal.getsignal(signum) for signum in WATCHED_SIGNALS}
+    for signum in WATCHED_SIGNALS:
+        signal.signal(signum, handler)
+    try:
+        yield
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
+
+
 @contextlib.contextmanager
 def stop_on_signals() -> Iterator[StopRequest]:
     """Turns SIGINT (Ctrl-C, Jupyter's interrupt button) and SIGTERM into a stop request.
@@ -157,28 +179,17 @@ def stop_on_signals() -> Iterator[StopRequest]:
     Ctrl-C was seen), or halfway through a learner update. Here the first signal only sets
     the request, which :func:`train_loop` checks after every iteration; a second one raises
     ``KeyboardInterrupt`` at once, for a run that does not come back. The previous handlers
-    are restored on exit. Outside the main thread (where Python cannot set handlers, e.g. in
-    a Tune trial) nothing is installed.
+    are restored on exit. Outside the main thread nothing is installed.
     """
     request = StopRequest()
-    if threading.current_thread() is not threading.main_thread():
-        yield request
-        return
-    watched = (signal.SIGINT, signal.SIGTERM)
-    previous = {signum: signal.getsignal(signum) for signum in watched}
 
     def handler(signum: int, frame: FrameType | None) -> None:
         if request.requested:
             raise KeyboardInterrupt
         request.signal_name = signal.Signals(signum).name
 
-    for signum in watched:
-        signal.signal(signum, handler)
-    try:
+    with _signals_handled_by(handler):
         yield request
-    finally:
-        for signum, old in previous.items():
-            signal.signal(signum, old)
 
 
 @contextlib.contextmanager
@@ -190,19 +201,11 @@ def hold_signals() -> Iterator[None]:
     (Python's SIGINT raises ``KeyboardInterrupt``, SIGTERM ends the process). Outside the main
     thread nothing is installed.
     """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    watched = (signal.SIGINT, signal.SIGTERM)
-    previous = {signum: signal.getsignal(signum) for signum in watched}
     held: list[int] = []
-    for signum in watched:
-        signal.signal(signum, lambda signum, frame: held.append(signum))
     try:
-        yield
+        with _signals_handled_by(lambda signum, frame: held.append(signum)):
+            yield
     finally:
-        for signum, old in previous.items():
-            signal.signal(signum, old)
         for signum in dict.fromkeys(held):  # Each signal once, in the order they came.
             signal.raise_signal(signum)
 
