@@ -20,7 +20,7 @@ import math
 import numbers
 import os
 import textwrap
-from collections.abc import Callable, Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from typing import Any, TypeVar, get_type_hints
 
 import pandas as pd
@@ -169,6 +169,14 @@ def _suggestion(rule: TypeRule, value: Any, default: Any) -> tuple[Any, str]:
     return default, "(the course's default) or another valid value"
 
 
+def _annotated_fields(settings: Any) -> Iterator[tuple[dataclasses.Field, Any]]:
+    """Each field of the settings dataclass ``settings`` with its resolved annotation
+    (``from __future__ import annotations`` leaves only strings in ``field.type``)."""
+    annotations = get_type_hints(type(settings))
+    for field in dataclasses.fields(settings):
+        yield field, annotations[field.name]
+
+
 def check_types(settings: Any) -> None:
     """Raises TypeError naming the first field whose value is not of its annotated type.
 
@@ -179,9 +187,8 @@ def check_types(settings: Any) -> None:
     field, the value and a valid value.
     """
     cls = type(settings)
-    annotations = get_type_hints(cls)
-    for field in dataclasses.fields(cls):
-        rule = TYPE_RULES.get(annotations[field.name])
+    for field, annotation in _annotated_fields(settings):
+        rule = TYPE_RULES.get(annotation)
         if rule is None:
             continue
         value = getattr(settings, field.name)
@@ -199,10 +206,9 @@ def check_types(settings: Any) -> None:
 
 def check_widths(settings: Any) -> None:
     """Raises ValueError naming the first layer-widths field with a width below 1."""
-    annotations = get_type_hints(type(settings))
-    for field in dataclasses.fields(settings):
+    for field, annotation in _annotated_fields(settings):
         value = getattr(settings, field.name)
-        if annotations[field.name] == WIDTHS and not all(width >= 1 for width in value):
+        if annotation == WIDTHS and not all(width >= 1 for width in value):
             raise ValueError(
                 f"{type(settings).__name__}.{field.name} must hold layer widths of at least 1 "
                 f"unit each, got {value!r}. Fix: give positive widths, e.g. the course's "
@@ -212,10 +218,9 @@ def check_widths(settings: Any) -> None:
 
 def check_finite(settings: Any) -> None:
     """Raises ValueError naming the first number field that is infinite or NaN."""
-    annotations = get_type_hints(type(settings))
-    for field in dataclasses.fields(settings):
+    for field, annotation in _annotated_fields(settings):
         value = getattr(settings, field.name)
-        is_number = annotations[field.name] in (float, float | None) and value is not None
+        is_number = annotation in (float, float | None) and value is not None
         if is_number and not math.isfinite(value):
             raise ValueError(
                 f"{type(settings).__name__}.{field.name} must be a finite number, got "
