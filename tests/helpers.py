@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import math
 import subprocess
 import sys
@@ -9,12 +10,14 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from ray.rllib.core.rl_module.rl_module import RLModule
 
 from course_utils.deployment import export_policy
 from course_utils.envs import REWARD_THRESHOLD, dict_observation_space
 from course_utils.evaluation import ObservationBatch, evaluate_module, stack_observations
+from course_utils.files import DiskFullError
 from course_utils.run import TrainingResult
 from course_utils.training import DQNSettings, build_module
 
@@ -24,6 +27,18 @@ def _pushes_right(observation: dict[str, np.ndarray]) -> np.ndarray:
     x, x_dot = observation["cart"][..., 0], observation["cart"][..., 1]
     theta, theta_dot = observation["pole"][..., 0], observation["pole"][..., 1]
     return theta + 0.5 * theta_dot + 0.05 * x + 0.1 * x_dot > 0
+
+
+writes_that_fail_halfway = pytest.mark.parametrize(
+    ("error", "raised"),
+    [
+        (RuntimeError("the writer crashed"), RuntimeError),
+        (OSError(errno.ENOSPC, "No space left on device"), DiskFullError),
+    ],
+    ids=["crash", "disk-full"],
+)
+"""The two ways a whole write must survive a writer failing halfway: a crash (its own error
+comes through) and a full disk (course_utils.files.DiskFullError, naming what is intact)."""
 
 
 def balancing_policy(observation: dict[str, np.ndarray]) -> int:

@@ -4,7 +4,6 @@ observation), latency, and the deploy script that never imports Ray, on the ship
 
 from __future__ import annotations
 
-import errno
 import importlib.util
 import json
 import subprocess
@@ -16,7 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import dqn_module, exported_policy_file, run_without_ray, sampled_observations
+from helpers import (
+    dqn_module,
+    exported_policy_file,
+    run_without_ray,
+    sampled_observations,
+    writes_that_fail_halfway,
+)
 from multimodal import CAMERA_SHAPE, multimodal_batch, multimodal_module, multimodal_space
 from ray.rllib.core.columns import Columns
 from ray.rllib.utils.torch_utils import convert_to_torch_tensor
@@ -212,14 +217,7 @@ def test_an_env_that_cannot_be_recorded_is_refused(tmp_path, arguments, message)
 # --- a write that fails halfway -----------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    ("error", "raised"),
-    [
-        (RuntimeError("the writer crashed"), RuntimeError),
-        (OSError(errno.ENOSPC, "No space left on device"), DiskFullError),
-    ],
-    ids=["crash", "disk-full"],
-)
+@writes_that_fail_halfway
 def test_an_export_that_fails_halfway_leaves_the_previous_policy(
     tmp_path, monkeypatch, error, raised
 ):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import errno
 import os
 import re
 from pathlib import Path
@@ -11,7 +10,7 @@ import gymnasium as gym
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from helpers import balancing_policy
+from helpers import balancing_policy, writes_that_fail_halfway
 from PIL import Image, ImageSequence
 
 from course_utils import rendering
@@ -237,14 +236,7 @@ def test_save_gif_creates_parent_directories(tmp_path):
     assert path.is_file()
 
 
-@pytest.mark.parametrize(
-    ("error", "raised"),
-    [
-        (RuntimeError("the writer crashed"), RuntimeError),
-        (OSError(errno.ENOSPC, "No space left on device"), DiskFullError),
-    ],
-    ids=["crash", "disk-full"],
-)
+@writes_that_fail_halfway
 def test_a_gif_write_that_fails_halfway_leaves_the_previous_gif(
     tmp_path, monkeypatch, error, raised
 ):
