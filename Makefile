@@ -31,8 +31,8 @@ lab: $(INSTALLED)
 ## (fast mode). pytest collects course_utils/ (its >>> examples), tests/, notebooks/ and
 ## solutions/, and runs the notebooks with nbval (--nbval-lax, one fresh kernel of this venv
 ## per notebook): see pyproject.toml. The command line's `test` runs ruff check, ruff format
-## --check, then pytest with COURSE_FAST=1 in two pytest-xdist workers, each given whole files
-## (a notebook's cells stay in one kernel), the learning tests' files first.
+## --check, then pytest with COURSE_FAST=1 in three pytest-xdist workers, each given whole files
+## (a notebook's cells stay in one kernel), the longest files first (tests/conftest.py).
 test: $(INSTALLED)
 	$(BIN)/python -m course_utils test
 

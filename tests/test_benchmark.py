@@ -33,6 +33,39 @@ def load_benchmark() -> ModuleType:
 
 time_to_solve = load_benchmark()
 
+
+def test_suite_durations_sums_each_files_items_from_pytests_durations():
+    """benchmarks/suite_durations.py's record, which tests/conftest.py orders the files by: a
+    file's seconds are its items' setup, call and teardown summed (a notebook's cells, a test
+    file's tests); an item keeps its node id; pytest's other lines are not items."""
+    spec = importlib.util.spec_from_file_location(
+        "suite_durations", SCRIPT.parent / "suite_durations.py"
+    )
+    suite_durations = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(suite_durations)  # its `from time_to_solve import` finds the above
+    report = """
+============================= slowest durations ==============================
+2.00s setup    solutions/00_setup_and_check.ipynb::Cell 0
+0.50s call     solutions/00_setup_and_check.ipynb::Cell 0
+1.25s call     tests/test_training.py::test_same_seed_gives_the_same_run
+0.25s teardown tests/test_training.py::test_same_seed_gives_the_same_run
+3.00s call     tests/test_training.py::test_default_settings_solve_dict_cartpole[1]
+(12 durations < 0.005s hidden.  Use -vv to show these durations.)
+1843 passed, 1 skipped in 924.07s (0:15:24)
+"""
+    files, items = suite_durations.parse_durations(report)
+    assert files == {"solutions/00_setup_and_check.ipynb": 2.5, "tests/test_training.py": 4.5}
+    assert items == {
+        "solutions/00_setup_and_check.ipynb::Cell 0": 2.5,
+        "tests/test_training.py::test_same_seed_gives_the_same_run": 1.5,
+        "tests/test_training.py::test_default_settings_solve_dict_cartpole[1]": 3.0,
+    }
+    (result,) = [
+        m.group(1) for line in report.splitlines() if (m := suite_durations.RESULT.match(line))
+    ]
+    assert result == "1843 passed, 1 skipped"
+
+
 SHORT = DQNSettings(
     max_env_steps=400,
     steps_per_iteration=200,

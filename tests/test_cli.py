@@ -410,8 +410,8 @@ def test_make_lab_and_make_test_call_the_command_line(target, command):
 
 def test_test_command_runs_ruff_then_pytest_in_fast_mode(monkeypatch, capsys):
     """``test`` runs ruff check, ruff format --check and pytest, in that order, with pytest
-    in fast mode on two workers that take whole files; ``--dry-run`` prints them, one ``$``
-    line each."""
+    in fast mode on ``TEST_WORKERS`` workers that take whole files; ``--dry-run`` prints
+    them, one ``$`` line each."""
     from course_utils import __main__ as cli
 
     runs = []
@@ -422,7 +422,7 @@ def test_test_command_runs_ruff_then_pytest_in_fast_mode(monkeypatch, capsys):
     assert words == [
         ["ruff", "check", "."],
         ["ruff", "format", "--check", "."],
-        ["pytest", "-n", "2", "--dist", "loadfile", "--no-loadscope-reorder"],
+        ["pytest", "-n", str(cli.TEST_WORKERS), "--dist", "loadfile", "--no-loadscope-reorder"],
     ]
     assert all(command[:2] == [sys.executable, "-m"] for command in commands)
     assert options["env"]["COURSE_FAST"] == "1" and not options["dry_run"]
