@@ -32,7 +32,7 @@ lab: $(INSTALLED)
 ## solutions/, and runs the notebooks with nbval (--nbval-lax, one fresh kernel of this venv
 ## per notebook): see pyproject.toml. The command line's `test` runs ruff check, ruff format
 ## --check, then pytest with COURSE_FAST=1 in three pytest-xdist workers, each given whole files
-## (a notebook's cells stay in one kernel), the longest files first (tests/conftest.py).
+## (a notebook's cells stay in one kernel), the learning tests' files first.
 test: $(INSTALLED)
 	$(BIN)/python -m course_utils test
 

@@ -9,8 +9,7 @@ adding only ``--durations=0``, and writes ``benchmarks/make_test_durations.json`
 - ``seconds_per_file``: each test file's and notebook's seconds, pytest's setup + call +
   teardown of its items summed (a notebook's kernel start is in its first cell's setup).
   Their sum is the work the workers shared: the time one worker alone would take on a machine
-  as busy as the run made it. ``tests/conftest.py`` starts the files in this order, the
-  longest first, so that no long file starts last;
+  as busy as the run made it;
 - ``notebooks_s``: the 18 notebooks' share of it, and ``slowest``: the slowest items, by
   pytest's node id (a notebook's ``Cell N`` counts its code cells from 0).
 
@@ -100,7 +99,11 @@ def run_suite(workers: int, paths: list[str]) -> dict:
     wall, cpu = time.perf_counter() - start, children_cpu_seconds() - cpu_before
     result = [m.group(1) for line in finished.stdout.splitlines() if (m := RESULT.match(line))]
     if finished.returncode != 0 or not result:
-        raise SystemExit(f"the suite failed, nothing recorded:\n{finished.stdout[-3000:]}")
+        failures = finished.stdout.partition("= FAILURES =")[2].partition("slowest durations")[0]
+        raise SystemExit(
+            f"the suite failed, nothing recorded:\n{failures[:20_000]}\n"
+            + "\n".join(finished.stdout.splitlines()[-12:])
+        )
     files, items = parse_durations(finished.stdout)
     slowest = sorted(items.items(), key=lambda item: -item[1])[:SLOWEST]
     return {

@@ -537,13 +537,12 @@ def lab_command(port: int) -> list[str]:
 TEST_WORKERS = 3
 """pytest processes ``test`` runs the suite in (pytest-xdist's ``-n``), each given whole files
 (``--dist loadfile``: a notebook's cells share one kernel, a module's fixtures one Ray) in the
-order tests/conftest.py puts them, the longest first by the last record
-(``benchmarks/make_test_durations.json``; ``--no-loadscope-reorder``: pytest-xdist would order
-the files by their number of tests). Three on the course's 2-core machine, not one per core:
-much of the suite waits rather than computes (Ray's start and shutdown, which wait for its
-processes; new actors and interpreters importing Ray, RLlib and torch), and a third worker
-fills those waits. Measured there, with the longest files first: 2 workers kept the cores 58%
-busy over the notebooks; the record has the whole suite's time."""
+order tests/conftest.py puts them, the learning tests' files first (``--no-loadscope-reorder``:
+pytest-xdist would order the files by their number of tests). Three on the course's 2-core
+machine, not one per core: much of the suite waits rather than computes (Ray's start and
+shutdown wait for its processes; new actors and interpreters import Ray, RLlib and torch),
+and a third worker fills those waits (``benchmarks/make_test_durations.json`` records how
+busy the cores were)."""
 
 
 PYTEST_WORKER_OPTIONS = ("-n", str(TEST_WORKERS), "--dist", "loadfile", "--no-loadscope-reorder")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 import socket
 import tempfile
@@ -13,23 +12,23 @@ import pytest
 
 from course_utils.ray_session import ray_session
 
-DURATIONS_RECORD = Path(__file__).resolve().parents[1] / "benchmarks" / "make_test_durations.json"
-"""``make test``'s last recorded run (``benchmarks/suite_durations.py`` writes it): each test
-file's and notebook's seconds, in ``seconds_per_file``."""
+LONGEST_FIRST = (
+    "tests/test_training.py",
+    "tests/test_ppo.py",
+    "tests/test_camera_training.py",
+)
+"""The files that hold the learning tests (full-mode training runs of minutes: DQN seeds 0-4,
+PPO seeds 0-4, the camera agent), which :func:`pytest_collection_modifyitems` runs first. With
+``make test``'s workers (whole files, in this order: ``course_utils.__main__.TEST_WORKERS``)
+the longest files start first and the short ones fill in beside them, instead of a learning
+file starting last while the other worker has nothing left to do."""
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Orders the files longest first, by their seconds in :data:`DURATIONS_RECORD`; a file the
-    record does not know yet (a new one) comes after the others. Each file's items keep their
-    order (the sort is stable, and by file).
-
-    ``make test``'s workers take whole files in this order (``course_utils.__main__``'s
-    ``TEST_WORKERS``), each the next file when it is free: with the longest first (the learning
-    tests, notebook 06, the Tune checks), no long file starts while the others are ending, and
-    the workers end close together.
-    """
-    seconds = json.loads(DURATIONS_RECORD.read_text())["seconds_per_file"]
-    items.sort(key=lambda item: -seconds.get(item.nodeid.split("::")[0], 0.0))
+    """Moves the items of :data:`LONGEST_FIRST`'s files to the front, in that order; every
+    other item keeps its place relative to the others (the sort is stable)."""
+    rank = {path: index for index, path in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::")[0], len(rank)))
 
 
 STALE_ADDRESS_FILE = "ray_current_cluster"

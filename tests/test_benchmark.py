@@ -35,9 +35,9 @@ time_to_solve = load_benchmark()
 
 
 def test_suite_durations_sums_each_files_items_from_pytests_durations():
-    """benchmarks/suite_durations.py's record, which tests/conftest.py orders the files by: a
-    file's seconds are its items' setup, call and teardown summed (a notebook's cells, a test
-    file's tests); an item keeps its node id; pytest's other lines are not items."""
+    """benchmarks/suite_durations.py's record of make test: a file's seconds are its items'
+    setup, call and teardown summed (a notebook's cells, a test file's tests); an item keeps its
+    node id; pytest's other lines are not items."""
     spec = importlib.util.spec_from_file_location(
         "suite_durations", SCRIPT.parent / "suite_durations.py"
     )

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import doctest
+import gc
 import math
 import os
 import re
@@ -112,7 +113,11 @@ def _assert_same_observation(actual: dict[str, Any], expected: dict[str, Any]) -
 
 
 def _check_env_warnings(environment: gym.Env, *expected: str) -> list[str]:
-    """Runs Gymnasium's check_env and returns the warnings that match none of ``expected``."""
+    """Runs Gymnasium's check_env and returns the warnings that match none of ``expected``.
+
+    Earlier tests' garbage is collected first: an object they left unclosed (a socket) warns
+    when it is collected, and that warning is not check_env's."""
+    gc.collect()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(environment)

@@ -286,6 +286,7 @@ def test_make_lab_serves_the_course_folders(tmp_path: Path) -> None:
                 pytest.fail(f"{error}\njupyter's log:\n{log_path.read_text(errors='replace')}")
             with pytest.raises(urllib.error.HTTPError) as refused:
                 _get_json(f"{base}?token=wrong-{token}")
+            refused.value.close()  # its response's socket, else unclosed until collected
             assert refused.value.code == 403, "the server must refuse a wrong token"
         finally:
             server.terminate()
