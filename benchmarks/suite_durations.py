@@ -57,9 +57,8 @@ SLOWEST = 40
 DURATION = re.compile(r"^\s*([\d.]+)s (setup|call|teardown)\s+([^:\s]+)::(.+?)\s*$")
 """A line of pytest's ``--durations=0`` report: seconds, phase, file, the rest of the id."""
 RESULT = re.compile(r"^=*\s*(\d+ passed.*?) in [\d.]+s")
-"""pytest's last line, as ``-q`` writes it: what passed, failed and was skipped."""
-TIMED = ("ray.init", "ray.shutdown", "build_algo", "train", "stop")
-"""What ``--breakdown`` times inside each cell, as the record names it."""
+"""pytest's last line after a run with no failure, as ``-q`` writes it: what passed and was
+skipped."""
 
 
 def parse_durations(report: str) -> tuple[dict[str, float], dict[str, float]]:
@@ -73,6 +72,13 @@ def parse_durations(report: str) -> tuple[dict[str, float], dict[str, float]]:
             files[path] += float(seconds)
             items[f"{path}::{name}"] += float(seconds)
     return dict(files), dict(items)
+
+
+def result_line(report: str) -> str | None:
+    """What pytest's last line says passed and was skipped, or None if no line says so (a
+    run that failed)."""
+    found = [match.group(1) for line in report.splitlines() if (match := RESULT.match(line))]
+    return found[-1] if found else None
 
 
 def children_cpu_seconds() -> float:
@@ -97,8 +103,8 @@ def run_suite(workers: int, paths: list[str]) -> dict:
         command, cwd=ROOT, env={**os.environ, FAST_ENV_VAR: "1"}, capture_output=True, text=True
     )
     wall, cpu = time.perf_counter() - start, children_cpu_seconds() - cpu_before
-    result = [m.group(1) for line in finished.stdout.splitlines() if (m := RESULT.match(line))]
-    if finished.returncode != 0 or not result:
+    result = result_line(finished.stdout)
+    if finished.returncode != 0 or result is None:
         failures = finished.stdout.partition("= FAILURES =")[2].partition("slowest durations")[0]
         raise SystemExit(
             f"the suite failed, nothing recorded:\n{failures[:20_000]}\n"
@@ -111,7 +117,7 @@ def run_suite(workers: int, paths: list[str]) -> dict:
         "workers": workers,
         "wall_s": round(wall, 1),
         "cores_busy": round(cpu / (wall * os.cpu_count()), 2),
-        "result": result[-1],
+        "result": result,
         "files_sum_s": round(sum(files.values()), 1),
         "notebooks_s": round(sum(s for f, s in files.items() if f.endswith(".ipynb")), 1),
         "seconds_per_file": {f: round(s, 1) for f, s in sorted(files.items(), key=lambda x: -x[1])},
@@ -121,8 +127,9 @@ def run_suite(workers: int, paths: list[str]) -> dict:
 
 def timed_cells(notebook: Path) -> list[dict]:
     """Runs ``notebook``'s code cells in this process, in its folder, in fast mode, and
-    returns each cell's seconds with :data:`TIMED`'s share of them (the ``--breakdown`` child's
-    work: one notebook per fresh Python)."""
+    returns each cell's seconds with the share of them spent in Ray's start and shutdown,
+    ``build_algo``, ``train`` and ``stop`` (the ``--breakdown`` child's work: one notebook per
+    fresh Python)."""
     import matplotlib
     import nbformat
 
@@ -146,13 +153,14 @@ def timed_cells(notebook: Path) -> list[dict]:
 
         setattr(owner, attribute, timed)
 
-    for owner, attribute, name in [
+    timed_calls = [  # (owner, attribute, the record's name), in the record's order
         (ray, "init", "ray.init"),
         (ray, "shutdown", "ray.shutdown"),
         (AlgorithmConfig, "build_algo", "build_algo"),
         (Algorithm, "train", "train"),
         (Algorithm, "stop", "stop"),
-    ]:
+    ]
+    for owner, attribute, name in timed_calls:  # in this child process only
         timing(owner, attribute, name)
     os.chdir(notebook.parent)
     namespace = {"__name__": "__main__"}
@@ -167,7 +175,9 @@ def timed_cells(notebook: Path) -> list[dict]:
         seconds = time.perf_counter() - start
         if seconds >= 1:
             rows.append({"cell": index, "s": round(seconds, 1)})
-            rows[-1].update({name: round(spent[name], 1) for name in TIMED if spent[name]})
+            rows[-1].update(
+                {name: round(spent[name], 1) for *_, name in timed_calls if spent[name]}
+            )
     return rows
 
 

@@ -18,12 +18,14 @@ from course_utils.ppo import PPOSettings, build_ppo_algo
 from course_utils.settings import settings_from_args
 from course_utils.training import FAST_DQN, DQNSettings
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "time_to_solve.py"
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+SCRIPT = BENCHMARKS / "time_to_solve.py"
 
 
-def load_benchmark() -> ModuleType:
-    """Imports benchmarks/time_to_solve.py, a script outside any package, from its path."""
-    spec = importlib.util.spec_from_file_location("time_to_solve", SCRIPT)
+def load_benchmark(script: Path = SCRIPT) -> ModuleType:
+    """Imports a script of benchmarks/ (outside any package) from its path, as a module named
+    after its file."""
+    spec = importlib.util.spec_from_file_location(script.stem, script)
     module = importlib.util.module_from_spec(spec)
     # Registered before it runs: its dataclass looks its own module up in sys.modules.
     sys.modules[spec.name] = module
@@ -38,11 +40,8 @@ def test_suite_durations_sums_each_files_items_from_pytests_durations():
     """benchmarks/suite_durations.py's record of make test: a file's seconds are its items'
     setup, call and teardown summed (a notebook's cells, a test file's tests); an item keeps its
     node id; pytest's other lines are not items."""
-    spec = importlib.util.spec_from_file_location(
-        "suite_durations", SCRIPT.parent / "suite_durations.py"
-    )
-    suite_durations = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(suite_durations)  # its `from time_to_solve import` finds the above
+    # Its `from time_to_solve import` finds the module loaded above.
+    suite_durations = load_benchmark(BENCHMARKS / "suite_durations.py")
     report = """
 ============================= slowest durations ==============================
 2.00s setup    solutions/00_setup_and_check.ipynb::Cell 0
@@ -60,10 +59,8 @@ def test_suite_durations_sums_each_files_items_from_pytests_durations():
         "tests/test_training.py::test_same_seed_gives_the_same_run": 1.5,
         "tests/test_training.py::test_default_settings_solve_dict_cartpole[1]": 3.0,
     }
-    (result,) = [
-        m.group(1) for line in report.splitlines() if (m := suite_durations.RESULT.match(line))
-    ]
-    assert result == "1843 passed, 1 skipped"
+    assert suite_durations.result_line(report) == "1843 passed, 1 skipped"
+    assert suite_durations.result_line("2 failed, 1841 passed in 900.00s") is None
 
 
 SHORT = DQNSettings(
