@@ -23,6 +23,14 @@ DEFAULT_NUM_CPUS = 2
 DEFAULT_OBJECT_STORE_BYTES = 200 * 1024**2
 """200 MiB of shared memory: plenty for CartPole batches, small enough for any laptop."""
 
+LOCAL_SYSTEM_CONFIG = {"prestart_worker_first_driver": False}
+"""Ray's internal settings for a new local Ray (``ray.init(_system_config=...)``): no worker
+process before one is needed. By default Ray starts a worker per core when the first driver
+connects, and ``ray.init`` returns only once they have registered (ray-project/ray#40131). The
+course's algorithms sample and learn in the driver unless they ask for remote env runners,
+learners or Tune trials, which start their workers as they need them, so those workers
+imported Ray for nothing: about 1.5 s of every ``ray.init`` on a 2-core machine."""
+
 
 NOTICES_RLLIB_ALWAYS_PRINTS = {
     "ray.rllib.algorithms.algorithm_config": "on the new API stack!",
@@ -140,7 +148,8 @@ def ray_session(
     so that notebook outputs show what matters, and yields ``ray.cluster_resources()``.
 
     Without an address, a new local Ray starts with ``num_cpus`` cores, no dashboard, a
-    bounded object store and warnings-only logging; it is new even when a cluster started
+    bounded object store, warnings-only logging and no idle workers
+    (:data:`LOCAL_SYSTEM_CONFIG`); it is new even when a cluster started
     with ``ray start`` runs on the machine (a plain ``ray.init()`` would join that one). With
     ``address`` (or the ``RAY_ADDRESS`` environment variable), ``"host:port"`` of a head, it
     connects to that cluster instead, whose own sizes apply; leaving the block disconnects
@@ -190,6 +199,7 @@ def ray_session(
                     include_dashboard=False,
                     logging_level=logging.WARNING,
                     log_to_driver=False,
+                    _system_config=LOCAL_SYSTEM_CONFIG,
                 )
         # The session folder of the Ray started here (a cluster's is the cluster's to keep).
         session = None if address else Path(ray._private.worker._global_node.get_session_dir_path())

@@ -30,6 +30,7 @@ import ray
 from course_utils.ray_session import DEFAULT_OBJECT_STORE_BYTES, ray_session
 
 RAY_CORE_PROCESSES = {"raylet", "gcs_server"}
+IDLE_WORKER = "ray::IDLE"  # a worker process's name until it runs a task or an actor
 SHUTDOWN_GRACE_S = 10.0
 CLUSTER_START_TIMEOUT_S = 90.0
 SMALL_OBJECT_STORE_BYTES = 100 * 1024**2  # above Ray's 75 MiB minimum, below the default
@@ -132,16 +133,19 @@ def _assert_ray_stopped(started: set[psutil.Process], names: set[str], *, after:
 
 
 def test_local_session_has_asked_size_and_stops_cleanly(init_calls: InitCalls) -> None:
-    """num_cpus=1 gives a 1-CPU Ray with no dashboard and a bounded store; all of it stops."""
+    """num_cpus=1 gives a 1-CPU Ray with no dashboard, a bounded store and no worker started
+    before a task needs one; all of it stops."""
     before = _descendants()
     with ray_session(num_cpus=1) as resources:
         started = _descendants() - before
         names = {_name(p) for p in started}
         assert ray.is_initialized()
+        assert IDLE_WORKER not in names, f"workers started before any task: {sorted(names)}"
         assert resources["CPU"] == 1.0
         assert ray.cluster_resources()["CPU"] == 1.0
         assert resources["object_store_memory"] == DEFAULT_OBJECT_STORE_BYTES
         assert ray.get(ray.remote(lambda: 6 * 7).remote()) == 42, "the session runs tasks"
+        started = _descendants() - before
     _assert_ray_stopped(started, names, after="the block")
     [kwargs] = init_calls.kwargs
     assert kwargs["num_cpus"] == 1
