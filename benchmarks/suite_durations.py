@@ -11,7 +11,11 @@ adding only ``--durations=0``, and writes ``benchmarks/make_test_durations.json`
   Their sum is the work the workers shared: the time one worker alone would take on a machine
   as busy as the run made it;
 - ``notebooks_s``: the 18 notebooks' share of it, and ``slowest``: the slowest items, by
-  pytest's node id (a notebook's ``Cell N`` counts its code cells from 0).
+  pytest's node id (a notebook's ``Cell N`` counts its code cells from 0);
+- ``probe_s``: the seconds of :func:`speed_probe`, a fixed piece of one-core work, just before
+  and just after the run. This machine's speed drifts within a day (``tests/test_training.py``,
+  whose runs are the same env steps each time, took 356 s and 569 s on 2026-12-20): two
+  records compare only as far as their probes agree.
 
 ``--only PATH ...`` runs those paths instead of the whole suite (``--only notebooks
 solutions``: the notebooks alone), and writes the record to ``--out``. With ``--breakdown``,
@@ -86,6 +90,31 @@ def children_cpu_seconds() -> float:
     waited for (pytest, its workers, their kernels and Rays)."""
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     return usage.ru_utime + usage.ru_stime
+
+
+def speed_probe(updates: int = 2_000) -> float:
+    """Seconds one core takes for ``updates`` Adam steps of a small MLP on a 64-row batch, the
+    kind of work the suite's training does, with nothing else of the benchmark running: the
+    best of three."""
+    import torch
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    network = torch.nn.Sequential(
+        torch.nn.Linear(4, 64), torch.nn.ReLU(), torch.nn.Linear(64, 64), torch.nn.ReLU(),
+        torch.nn.Linear(64, 2),
+    )  # fmt: skip
+    optimizer = torch.optim.Adam(network.parameters())
+    batch = torch.randn(64, 4)
+    times = []
+    for _ in range(3):
+        start = time.perf_counter()
+        for _ in range(updates):
+            optimizer.zero_grad()
+            network(batch).square().mean().backward()
+            optimizer.step()
+        times.append(time.perf_counter() - start)
+    return round(min(times), 2)
 
 
 def run_suite(workers: int, paths: list[str]) -> dict:
@@ -215,7 +244,9 @@ def main() -> int:
         parser.error(f"--only runs part of the suite: give --out, {RECORD.name} is the whole's")
     session = session_info(sys.argv[1:], note=args.note)
     session["command"] = shlex.join(["python", "benchmarks/suite_durations.py", *sys.argv[1:]])
+    probe_before = speed_probe()
     record = {"session": session, **run_suite(args.workers, args.only)}
+    record["probe_s"] = {"before": probe_before, "after": speed_probe()}
     print(
         f"{record['result']}: {record['wall_s']:.0f} s wall, {record['files_sum_s']:.0f} s summed"
     )

@@ -63,6 +63,13 @@ def test_suite_durations_sums_each_files_items_from_pytests_durations():
     assert suite_durations.result_line("2 failed, 1841 passed in 900.00s") is None
 
 
+def test_speed_probe_does_its_work_each_time():
+    """The probe's seconds grow with its work: it times the updates, not a constant."""
+    suite_durations = load_benchmark(BENCHMARKS / "suite_durations.py")
+    small, large = suite_durations.speed_probe(100), suite_durations.speed_probe(1_000)
+    assert 0 < small < large
+
+
 SHORT = DQNSettings(
     max_env_steps=400,
     steps_per_iteration=200,
