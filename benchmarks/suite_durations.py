@@ -13,9 +13,9 @@ adding only ``--durations=0``, and writes ``benchmarks/make_test_durations.json`
 - ``notebooks_s``: the 18 notebooks' share of it, and ``slowest``: the slowest items, by
   pytest's node id (a notebook's ``Cell N`` counts its code cells from 0);
 - ``probe_s``: the seconds of :func:`speed_probe`, a fixed piece of one-core work, just before
-  and just after the run. This machine's speed drifts within a day (``tests/test_training.py``,
-  whose runs are the same env steps each time, took 356 s and 569 s on 2026-12-20): two
-  records compare only as far as their probes agree.
+  and just after the run. This machine's speed drifts within the hour (on 2026-12-20 the
+  probe went from 0.91 s to 1.78 s within one run): two records compare only as far as their
+  probes agree.
 
 ``--only PATH ...`` runs those paths instead of the whole suite (``--only notebooks
 solutions``: the notebooks alone), and writes the record to ``--out``. With ``--breakdown``,
