@@ -145,7 +145,7 @@ def test_local_session_has_asked_size_and_stops_cleanly(init_calls: InitCalls) -
         assert ray.cluster_resources()["CPU"] == 1.0
         assert resources["object_store_memory"] == DEFAULT_OBJECT_STORE_BYTES
         assert ray.get(ray.remote(lambda: 6 * 7).remote()) == 42, "the session runs tasks"
-        started = _descendants() - before
+        started = _descendants() - before  # the task's worker too: it must stop with the rest
     _assert_ray_stopped(started, names, after="the block")
     [kwargs] = init_calls.kwargs
     assert kwargs["num_cpus"] == 1
