@@ -30,7 +30,7 @@ connects, and ``ray.init`` returns only once they have registered (ray-project/r
 course's algorithms sample and learn in the driver unless they ask for remote env runners,
 learners or Tune trials, which start their workers as they need them, so those workers
 imported Ray for nothing (two processes of about 80 MB each on a 2-core machine). There, quiet,
-``ray.init`` took 2.1-2.3 s without them and 3.6-4.2 s with them; when the machine ran at half
+``ray.init`` took 2.1-3.3 s without them and 3.5-4.2 s with them; when the machine ran at half
 its speed the two were alike (``benchmarks/idle_workers_ab_2026-12-20.json``)."""
 
 
