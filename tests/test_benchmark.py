@@ -34,14 +34,14 @@ def load_benchmark(script: Path = SCRIPT) -> ModuleType:
 
 
 time_to_solve = load_benchmark()
+# Its `from time_to_solve import` finds the module loaded above.
+suite_durations = load_benchmark(BENCHMARKS / "suite_durations.py")
 
 
 def test_suite_durations_sums_each_files_items_from_pytests_durations():
     """benchmarks/suite_durations.py's record of make test: a file's seconds are its items'
     setup, call and teardown summed (a notebook's cells, a test file's tests); an item keeps its
     node id; pytest's other lines are not items."""
-    # Its `from time_to_solve import` finds the module loaded above.
-    suite_durations = load_benchmark(BENCHMARKS / "suite_durations.py")
     report = """
 ============================= slowest durations ==============================
 2.00s setup    solutions/00_setup_and_check.ipynb::Cell 0
@@ -65,7 +65,6 @@ def test_suite_durations_sums_each_files_items_from_pytests_durations():
 
 def test_speed_probe_does_its_work_each_time():
     """The probe's seconds grow with its work: it times the updates, not a constant."""
-    suite_durations = load_benchmark(BENCHMARKS / "suite_durations.py")
     small, large = suite_durations.speed_probe(100), suite_durations.speed_probe(1_000)
     assert 0 < small < large
 
