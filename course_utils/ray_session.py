@@ -149,16 +149,15 @@ def ray_session(
     It also silences the few notices RLlib prints on every run (:func:`quiet_rllib_notices`),
     so that notebook outputs show what matters, and yields ``ray.cluster_resources()``.
 
-    Without an address, a new local Ray starts with ``num_cpus`` cores, no dashboard, a
-    bounded object store, warnings-only logging and no idle workers
-    (:data:`LOCAL_SYSTEM_CONFIG`); it is new even when a cluster started
-    with ``ray start`` runs on the machine (a plain ``ray.init()`` would join that one). With
-    ``address`` (or the ``RAY_ADDRESS`` environment variable), ``"host:port"`` of a head, it
-    connects to that cluster instead, whose own sizes apply; leaving the block disconnects
-    and leaves the cluster running. Notebook 06 trains on a cluster this way. ``"auto"`` is
-    the cluster ``ray start`` last started on this machine, ``"local"`` a new local Ray;
-    ``ray://`` addresses need the Ray Client (``ray[client]``), which the course does not
-    install.
+    Without an address, a new local Ray starts with ``num_cpus`` cores, no dashboard, a bounded
+    object store, warnings-only logging and no idle workers (:data:`LOCAL_SYSTEM_CONFIG`); it is
+    new even when a cluster started with ``ray start`` runs on the machine (a plain
+    ``ray.init()`` would join that one). With ``address`` (or the ``RAY_ADDRESS`` environment
+    variable), ``"host:port"`` of a head, it connects to that cluster instead, whose own sizes
+    apply; leaving the block disconnects and leaves the cluster running. Notebook 06 trains on a
+    cluster this way. ``"auto"`` is the cluster ``ray start`` last started on this machine,
+    ``"local"`` a new local Ray; ``ray://`` addresses need the Ray Client (``ray[client]``),
+    which the course does not install.
 
     A new local Ray listens on 127.0.0.1 only (:func:`loopback_only`), so that no other machine
     on the network can reach it. A driver that joins a cluster by address keeps Ray's default:
